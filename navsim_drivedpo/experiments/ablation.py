@@ -9,11 +9,13 @@
    pool (checked: ``pool_tokens.json`` ∩ suite tokens = ∅); the nearest-anchor distance to the human is
    reported for train and test;
 3. **cache**: per-anchor PDMS of every scene (our scorer);
-4. **features**: the agent's feature / target builders over the train and test splits, once, in ``features/``;
+4. **features**: the agent's feature / target builders over the train, val and test splits, once, in
+   ``features/`` (val is reported beside train and test; a choice may be made on val, never on test);
 5. **runs**: every (variant, seed) in its own process (1 torch thread), ``workers`` at a time. ``unified`` is
-   trained once per seed and shared: ``control`` resumes its last state and continues the distillation for
-   ``dpo_epochs`` more epochs (same optimizer state, same data-order rule: a pure function of seed and epoch);
-   the DPO variants start from its ``policy.pt`` with K = N / 8 sampled anchors. Each run writes
+   trained once per seed and shared: ``control`` and the DPO variants start from its ``policy.pt`` with the same
+   second stage (``dpo_epochs`` epochs, ``dpo_lr``, the schedule restarted, a fresh AdamW, BatchNorm frozen, the
+   same data order: a pure function of seed and epoch); the only difference is the loss (distillation for
+   ``control``, Safety DPO with K = N / 8 sampled anchors for the DPO variants). Each run writes
    ``runs/seed<S>/<variant>/result.json`` atomically when done; a complete result with the same configuration
    fingerprint is skipped on rerun, and a killed run resumes after its last complete epoch;
 6. **evaluation**: a policy's output is one vocabulary anchor, so its PDM sub-scores are the cache row of
@@ -48,9 +50,13 @@ METRICS = (
     ("C", "score_c", "comfort"),
     ("PDMS", "score_pdms", "score"),
 )
-SPLITS = ("train", "test")
+SPLITS = ("train", "val", "test")
+#: a selected anchor with PDMS below this is an "unsafe choice" (Safety DPO's tau): the ``unsafe`` column
+UNSAFE_TAU = 0.3
 REFERENCES = (("pdm_closed", "PDM-Closed (privileged)"), ("human", "human (privileged)"))
 RESULT = "result.json"
+#: the trainer's held-out DPO diagnostics (training/trainer.py HeldoutPairs), as logged in metrics.jsonl
+HELDOUT_KEYS = ("heldout_pref_acc", "heldout_margin", "heldout_dlogp_chosen", "heldout_dlogp_rejected")
 
 
 def _log(msg: str) -> None:
@@ -336,6 +342,8 @@ def _variant_setup(cfg: AblationConfig, variant: str) -> Tuple[Dict[str, Any], s
         dist.update(w1=0.0, w2=1.0)
     else:
         dist.update(w1=cfg.unified_w1, w2=cfg.unified_w2)
+    if variant == "unified_xyth":
+        dist.update(use_heading=True, heading_weight=cfg.heading_weight)
     stage, loss_override = "distill", None
     if variant == "score":
         loss_override = "score"
@@ -360,19 +368,25 @@ def _epochs_in_log(path: str) -> int:
 
 
 def _dpo_diagnostics(path: str) -> Dict[str, Any]:
-    """Per-epoch means of the DPO preference accuracy and reward margin (training pairs)."""
+    """Per-epoch means of the DPO preference accuracy and reward margin (training pairs), and the held-out
+    diagnostics (val pairs against the stage-start policy, one entry per evaluation: step 0 and each epoch end)."""
     acc: Dict[int, List[float]] = {}
     mar: Dict[int, List[float]] = {}
+    held: Dict[str, List[float]] = {k: [] for k in HELDOUT_KEYS}
     if os.path.exists(path):
         with open(path) as fh:
             for line in fh:
                 r = json.loads(line)
+                if r.get("heldout"):
+                    for k in HELDOUT_KEYS:
+                        held[k].append(float(r.get(k, float("nan"))))
                 if "dpo/preference_accuracy" in r:
                     acc.setdefault(r["epoch"], []).append(r["dpo/preference_accuracy"])
                     mar.setdefault(r["epoch"], []).append(r.get("dpo/reward_margin", float("nan")))
     return {
         "preference_accuracy": [float(np.mean(acc[e])) for e in sorted(acc)],
         "reward_margin": [float(np.mean(mar[e])) for e in sorted(mar)],
+        "heldout": held,
     }
 
 
@@ -412,7 +426,11 @@ def _aggregate(rows: List[Dict]) -> Dict[str, Any]:
     for r in rows:
         groups.setdefault(r["family"], []).append(r)
     return {
-        g: {"n": len(rs), **{m: float(np.mean([r[m] for r in rs])) for m, _, _ in METRICS}}
+        g: {
+            "n": len(rs),
+            **{m: float(np.mean([r[m] for r in rs])) for m, _, _ in METRICS},
+            "unsafe": float(np.mean([r["PDMS"] < UNSAFE_TAU for r in rs])),
+        }
         for g, rs in sorted(groups.items())
     }
 
@@ -440,7 +458,15 @@ def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dic
     ov, stage, loss_override = _variant_setup(cfg, variant)
     ov["vocabulary_path"] = vocab
     unified = _run_dir(out, "unified", seed)
-    epochs = cfg.distill_epochs + (cfg.dpo_epochs if variant == "control" else 0)
+    second = StageConfig(  # control and DPO: the same second stage from the unified policy; only the loss differs
+        epochs=cfg.dpo_epochs,
+        lr=cfg.dpo_lr,
+        weight_decay=cfg.weight_decay,
+        scheduler=cfg.scheduler,
+        init_from=os.path.join(unified, "distill", "policy.pt"),
+        freeze_batchnorm=True,
+    )
+    first = StageConfig(epochs=cfg.distill_epochs, lr=cfg.lr, weight_decay=cfg.weight_decay, scheduler=cfg.scheduler)
     tc = TrainConfig(
         scenes=os.path.join(out, "scenes"),
         pdms_cache=cache,
@@ -450,22 +476,9 @@ def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dic
         seed=seed,
         batch_size=cfg.batch_size,
         progress=False,
-        distill=StageConfig(epochs=epochs, lr=cfg.lr, weight_decay=cfg.weight_decay),
-        dpo=StageConfig(
-            epochs=cfg.dpo_epochs,
-            lr=cfg.dpo_lr,
-            weight_decay=cfg.weight_decay,
-            init_from=os.path.join(unified, "distill", "policy.pt"),
-        ),
+        distill=second if variant == "control" else first,
+        dpo=second,
     )
-    if variant == "control" and not os.path.exists(os.path.join(rdir, "distill", "state_last.pt")):
-        # continue the unified run: its full state (weights, AdamW moments, scheduler, RNG, step) and log
-        src = os.path.join(unified, "distill")
-        dst = os.path.join(rdir, "distill")
-        os.makedirs(dst, exist_ok=True)
-        for f in ("metrics.jsonl", "state_last.pt"):
-            shutil.copyfile(os.path.join(src, f), os.path.join(dst, f + ".tmp"))
-            os.replace(os.path.join(dst, f + ".tmp"), os.path.join(dst, f))
     policy = train_stage(tc, stage, resume=True, dataset=_train_dataset(out), loss_override=loss_override)
     t_train = time.perf_counter() - t0
     agent = agent_from_yaml(cfg.agent, loss="score" if variant == "score" else "distill", checkpoint_path=policy, **ov)
@@ -479,11 +492,12 @@ def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dic
         atomic_write_text(os.path.join(rdir, f"scores_{split}.csv"), pd.DataFrame(rows).to_csv(index=False))
     log = os.path.join(rdir, loss_override or stage, "metrics.jsonl")
     own = _epochs_in_log(log)
-    base = _epochs_in_log(os.path.join(unified, "distill", "metrics.jsonl")) if stage == "dpo" else 0
+    second_stage = variant in FROM_UNIFIED
+    base = _epochs_in_log(os.path.join(unified, "distill", "metrics.jsonl")) if second_stage else 0
     dc = agent.distillation_config
     res.update(
         epochs={
-            "distill": own if stage == "distill" else base,
+            "distill": base + own if stage == "distill" else base,
             "dpo": own if stage == "dpo" else 0,
             "total": own + base,
         },
@@ -507,7 +521,7 @@ def _ref_job(out: str, name: str, fp: str) -> Dict[str, Any]:
 
     rdir = os.path.join(out, "references", name)
     r = _read_json(os.path.join(rdir, RESULT))
-    if r and r.get("fingerprint") == fp:
+    if r and r.get("fingerprint") == fp and "unsafe" in r["test"]["all"]:
         return r
     t0 = time.perf_counter()
     df = evaluate_agent(load_agent(name), select_scene_files(os.path.join(out, "scenes"), "test"), rdir, verbose=False)
@@ -726,7 +740,7 @@ def summarize(cfg: AblationConfig, df, results: Dict, vstats: Dict, timings: Dic
     labels = {v: f"{v} ({p}: {s})" for v, p, s in VARIANTS}
     labels.update(dict(REFERENCES))
     L = [f"# Ablation, preset `{cfg.name}`", ""]
-    n_tr, n_te = vstats["train"]["n"], vstats["test"]["n"]
+    n_tr, n_va, n_te = vstats["train"]["n"], vstats["val"]["n"], vstats["test"]["n"]
     L += ["## Configuration", "", "| field | value |", "|---|---|"]
     train_eval = (
         f"{cfg.train_eval_scenes} of {n_tr} (fixed, evenly spaced in token order)"
@@ -736,7 +750,8 @@ def summarize(cfg: AblationConfig, df, results: Dict, vstats: Dict, timings: Dic
     conf = [
         (
             "suite",
-            f"{cfg.suite_scenes} scenes, seed {cfg.suite_seed}: {n_tr} train / {n_te} test (70/15/15 per family)",
+            f"{cfg.suite_scenes} scenes, seed {cfg.suite_seed}: {n_tr} train / {n_va} val / {n_te} test (70/15/15 per "
+            "family)",
         ),
         (
             "vocabulary",
@@ -747,13 +762,14 @@ def summarize(cfg: AblationConfig, df, results: Dict, vstats: Dict, timings: Dic
         ("DPO samples", f"K = N / {cfg.dpo_sample_divisor} = {cfg.dpo_samples}"),
         (
             "epochs",
-            f"distillation {cfg.distill_epochs}, Safety DPO {cfg.dpo_epochs}; control = unified + {cfg.dpo_epochs} "
-            f"distillation epochs (total {cfg.distill_epochs + cfg.dpo_epochs})",
+            f"distillation {cfg.distill_epochs}, then a second stage of {cfg.dpo_epochs} from the unified policy: "
+            f"Safety DPO, or distillation for the control (same schedule, optimiser, data order; total "
+            f"{cfg.distill_epochs + cfg.dpo_epochs})",
         ),
         (
             "optimiser",
-            f"AdamW, lr {cfg.lr:g} (DPO {cfg.dpo_lr:g}), weight decay {cfg.weight_decay:g}, constant schedule, batch "
-            f"{cfg.batch_size}",
+            f"AdamW, lr {cfg.lr:g} (second stage {cfg.dpo_lr:g}), weight decay {cfg.weight_decay:g}, {cfg.scheduler} "
+            f"schedule per stage, batch {cfg.batch_size}, BatchNorm frozen in the second stage",
         ),
         ("unified target", f"w1 = {cfg.unified_w1:g}, w2 = {cfg.unified_w2:g}"),
         ("seeds", f"{cfg.seeds} (0 .. {cfg.seeds - 1}); mean ± sample std over seeds"),
@@ -782,19 +798,23 @@ def summarize(cfg: AblationConfig, df, results: Dict, vstats: Dict, timings: Dic
     order = [v for v in cfg.variants] + [n for n, _ in REFERENCES]
     allrows = df[df["family"] == "all"]
     L += [
-        "## Results (test split; train PDMS beside it)",
+        "## Results (test split; val and train PDMS beside it)",
         "",
-        "| variant | " + " | ".join(cols) + " | train PDMS | epochs | seeds |",
-        "|---|" + "---|" * (len(cols) + 3),
+        f"`unsafe`: share of scenes whose selected anchor has PDMS < {UNSAFE_TAU:g}.",
+        "",
+        "| variant | " + " | ".join(cols) + " | unsafe | val PDMS | train PDMS | epochs | seeds |",
+        "|---|" + "---|" * (len(cols) + 5),
     ]
     for v in order:
         te = allrows[(allrows["variant"] == v) & (allrows["split"] == "test")]
         if te.empty:
             continue
         tr = allrows[(allrows["variant"] == v) & (allrows["split"] == "train")]
+        va = allrows[(allrows["variant"] == v) & (allrows["split"] == "val")]
         ep = te["epochs"].dropna().unique() if "epochs" in te else []
         L.append(
-            f"| {labels[v]} | " + " | ".join(_ms(te[c]) for c in cols) + f" | {_ms(tr['PDMS'])} | "
+            f"| {labels[v]} | " + " | ".join(_ms(te[c]) for c in cols) + f" | {_ms(te['unsafe'])} | "
+            f"{_ms(va['PDMS'])} | {_ms(tr['PDMS'])} | "
             f"{int(ep[0]) if len(ep) else '—'} | {te['seed'].nunique() if v in VARIANT_NAMES else '—'} |"
         )
     fams = sorted(set(df["family"]) - {"all"})
@@ -828,6 +848,17 @@ def summarize(cfg: AblationConfig, df, results: Dict, vstats: Dict, timings: Dic
                 + ", ".join(f"{m:.4f}" for m in r["dpo"]["reward_margin"])
                 + " |"
             )
+    held = [(k, r["dpo"]["heldout"]) for k, r in dpo if r["dpo"].get("heldout", {}).get("heldout_pref_acc")]
+    if held:
+        L += [
+            "",
+            "## Safety DPO held-out pairs (val, against the stage-start policy), at the end of the stage",
+            "",
+            "| variant | seed | pref. accuracy | margin β·Δ | Δ log π(chosen) | Δ log π(rejected) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for (v, s), h in held:
+            L.append(f"| {v} | {s} | " + " | ".join(f"{h[k][-1]:.3f}" for k in HELDOUT_KEYS) + " |")
     secs = [r["seconds"]["train"] for r in results.values() if r]
     if secs:
         cpu = [r["seconds"].get("cpu", float("nan")) for r in results.values() if r]

@@ -22,14 +22,17 @@ VARIANTS: Tuple[Tuple[str, str, str], ...] = (
     ("imitation", "policy", "human only (w1 = 1, w2 = 0: target = Sim)"),
     ("rule", "policy", "rule only (w1 = 0, w2 = 1: target ∝ PDMS)"),
     ("unified", "policy", "both (w1 = 0.1, w2 = 1) = w/o DPO"),
+    ("unified_xyth", "policy", "both, Sim over (x, y, θ) (paper) instead of (x, y)"),
     ("score", "score learning", "per-metric heads (Hydra-MDP style)"),
-    ("control", "policy", "unified, distillation continued for the DPO epochs (equal total epochs)"),
+    ("control", "policy", "unified + a second stage of distillation, the DPO stage's schedule (equal epochs)"),
     ("dpo_vanilla", "policy", "unified + Safety DPO, vanilla rejection"),
     ("dpo_distance", "policy", "unified + Safety DPO, distance-based rejection"),
     ("dpo_imitation", "policy", "unified + Safety DPO, imitation-based rejection"),
 )
 VARIANT_NAMES = tuple(v for v, _, _ in VARIANTS)
-#: variants that start from the same seed's ``unified`` run
+#: the learning-rate schedules a stage may use (``training.trainer.StageConfig.scheduler``)
+SCHEDULERS = ("constant", "cosine")
+#: variants that start from the same seed's ``unified`` policy (a second stage of ``dpo_epochs``)
 FROM_UNIFIED = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation")
 
 
@@ -78,6 +81,11 @@ class AblationConfig:
     lr: float = 1e-4
     dpo_lr: float = 1e-4
     weight_decay: float = 0.01
+    #: per stage, restarted at each stage: cosine anneals the rate to 0 at the stage's last step, so the policy a
+    #: stage ends with is not one noisy step of a constant-rate walk (docs/ablation.md: with the constant rate,
+    #: 2 more epochs changed 79-91 % of the test decisions and moved test PDMS by up to +-0.05 per seed)
+    scheduler: str = "cosine"
+    heading_weight: float = 1.0  # m/rad, the unified_xyth variant's heading term in Sim
     unified_w1: float = 0.1
     unified_w2: float = 1.0
     agent: str = LIGHT_AGENT
@@ -118,6 +126,9 @@ class AblationConfig:
         self.lr = _float("lr", self.lr, 0.0, strict=True)
         self.dpo_lr = _float("dpo_lr", self.dpo_lr, 0.0, strict=True)
         self.weight_decay = _float("weight_decay", self.weight_decay)
+        if self.scheduler not in SCHEDULERS:
+            _fail("scheduler", f"must be one of {SCHEDULERS}, got {self.scheduler!r}")
+        self.heading_weight = _float("heading_weight", self.heading_weight, 0.0, strict=True)
         self.unified_w1 = _float("unified_w1", self.unified_w1)
         self.unified_w2 = _float("unified_w2", self.unified_w2)
         if self.unified_w1 == 0.0 or self.unified_w2 == 0.0:
@@ -168,6 +179,8 @@ class AblationConfig:
             "lr",
             "dpo_lr",
             "weight_decay",
+            "scheduler",
+            "heading_weight",
             "unified_w1",
             "unified_w2",
             "agent_overrides",
@@ -201,7 +214,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "proving-ground": dict(name="proving-ground"),  # the dataclass defaults; sizes justified in docs/ablation.md
     "tiny": dict(
         name="tiny",
-        suite_scenes=24,
+        suite_scenes=42,  # 7 per family: 5 train / 1 val / 1 test
         pool_trajectories=96,
         anchors=64,
         seeds=2,

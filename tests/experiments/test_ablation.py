@@ -29,7 +29,7 @@ def _result(out, variant, seed):
 def test_table_has_every_variant_and_seed(tiny):
     cfg, out = tiny
     df = pd.read_csv(os.path.join(out, "ablation.csv"))
-    for split in ("train", "test"):
+    for split in ("train", "val", "test"):
         got = set(
             map(tuple, df[(df.family == "all") & (df.split == split) & (df.seed >= 0)][["variant", "seed"]].values)
         )
@@ -40,6 +40,12 @@ def test_table_has_every_variant_and_seed(tiny):
     for v in VARIANT_NAMES:
         assert f"| {v} (" in md
     assert "PDM-Closed (privileged)" in md and "K = N / 8" in md and "weight decay" in md
+    assert "cosine schedule per stage" in md and "| unsafe | val PDMS | train PDMS |" in md
+    assert "## Safety DPO held-out pairs" in md
+    # unsafe = share of selected anchors with PDMS < 0.3, recomputed from the per-scene scores
+    sc = pd.read_csv(os.path.join(out, "runs", "seed0", "unified", "scores_test.csv"))
+    got = df[(df.variant == "unified") & (df.seed == 0) & (df.split == "test") & (df.family == "all")]
+    assert float(got["unsafe"].iloc[0]) == pytest.approx(float((sc["PDMS"] < 0.3).mean()))
     summ = pd.read_csv(os.path.join(out, "ablation_summary.csv"))
     assert {"PDMS_mean", "PDMS_std", "NC_mean", "seeds"} <= set(summ.columns)
     assert set(summ[summ.variant == "unified"].family) >= {"all", "narrow_curve"}
@@ -57,13 +63,18 @@ def test_control_has_the_epochs_of_distill_plus_dpo(tiny):
                 "dpo": cfg.dpo_epochs,
                 "total": total,
             }
-        # the control continues the unified run: its first epochs are the unified run's steps, identical losses
-        log = lambda v: [
-            json.loads(x) for x in open(os.path.join(out, "runs", f"seed{s}", v, "distill", "metrics.jsonl"))
+        # control and DPO share the second stage: same steps, same learning rate at every step (restarted
+        # schedule), and only the loss differs; the control's first loss is the distillation loss of the unified
+        # policy (it starts from unified's policy.pt, not from random weights)
+        log = lambda v, stage: [
+            json.loads(x) for x in open(os.path.join(out, "runs", f"seed{s}", v, stage, "metrics.jsonl"))
         ]
-        uni, ctl = log("unified"), log("control")
-        assert [r["loss"] for r in ctl[: len(uni)] if "loss" in r] == [r["loss"] for r in uni if "loss" in r]
-        assert len([r for r in ctl if r.get("epoch_end")]) == total
+        ctl, dpo = log("control", "distill"), log("dpo_imitation", "dpo")
+        lrs = lambda rows: [(r["step"], r["lr"]) for r in rows if "lr" in r]
+        assert lrs(ctl) == lrs(dpo) and len(lrs(ctl)) > 0
+        assert len([r for r in ctl if r.get("epoch_end")]) == cfg.dpo_epochs
+        assert ctl[0]["step"] == 1 and cfg.scheduler == "cosine"
+        assert lrs(ctl)[-1][1] < 0.5 * cfg.dpo_lr  # annealed within the stage
 
 
 def test_supervision_weights_and_k(tiny):
@@ -72,6 +83,7 @@ def test_supervision_weights_and_k(tiny):
         "imitation": (1.0, 0.0),
         "rule": (0.0, 1.0),
         "unified": (0.1, 1.0),
+        "unified_xyth": (0.1, 1.0),
         "control": (0.1, 1.0),
         "dpo_imitation": (0.1, 1.0),
     }
