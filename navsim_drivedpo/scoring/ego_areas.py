@@ -28,8 +28,15 @@ def _mask(indices: np.ndarray, words: int) -> np.ndarray:
     return m
 
 
+_BYTE_BITS = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
+
+
 def _popcount(x: np.ndarray) -> np.ndarray:
-    return np.bitwise_count(x).astype(np.int64).sum(axis=-1)
+    """Set bits of uint64 words, summed over the last axis."""
+    if hasattr(np, "bitwise_count"):  # numpy >= 2.0
+        return np.bitwise_count(x).astype(np.int64).sum(axis=-1)
+    b = np.ascontiguousarray(x).view(np.uint8).reshape(x.shape[:-1] + (-1,))  # numpy 1.x (NAVSIM's 1.23)
+    return _BYTE_BITS[b].sum(axis=-1)
 
 
 def ego_areas(ctx: ScoringContext, coords: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
