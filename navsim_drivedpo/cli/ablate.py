@@ -36,6 +36,11 @@ def register(sub) -> None:
     b.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
     b.add_argument("--seeds", type=int, default=None, help="override the preset's number of seeds")
     b.add_argument("--workers", type=int, default=None, help="parallel processes (1 torch thread each)")
-    b.add_argument("--variants", default=None, help="comma-separated subset of the variants")
+    b.add_argument(
+        "--variants",
+        default=None,
+        help="comma-separated variants (default: the paper's tables and the control; 'all' adds the "
+        "supplementary unified_xyth)",
+    )
     b.add_argument("--threads", type=int, default=None, help="torch CPU threads of the main process")
     b.set_defaults(func=_cmd_ablate)

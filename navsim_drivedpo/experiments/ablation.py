@@ -659,7 +659,7 @@ def _run_ablation(cfg: AblationConfig, out: str) -> "object":
     vocab, _ = timed("vocabulary", _vocabulary, cfg, out, scenes)
     _log("3/6 per-anchor PDMS cache")
     cache, _ = timed("cache", _cache, cfg, out, scenes, vocab)
-    _log("4/6 features (train, test)")
+    _log(f"4/6 features ({', '.join(SPLITS)})")
     timed("features", _features, cfg, out, scenes, vocab, cache)
     _log(f"5/6 runs: {len(cfg.variants)} variants x {cfg.seeds} seeds, {cfg.workers} processes")
     t = time.perf_counter()

@@ -30,6 +30,9 @@ VARIANTS: Tuple[Tuple[str, str, str], ...] = (
     ("dpo_imitation", "policy", "unified + Safety DPO, imitation-based rejection"),
 )
 VARIANT_NAMES = tuple(v for v, _, _ in VARIANTS)
+#: what a preset runs unless ``variants`` says otherwise: the paper's Tables 3 and 4 and the control.
+#: ``unified_xyth`` (the Sim metric question) is a supplementary run: ``--variants unified_xyth`` (or ``all``)
+DEFAULT_VARIANTS = tuple(v for v in VARIANT_NAMES if v != "unified_xyth")
 #: the learning-rate schedules a stage may use (``training.trainer.StageConfig.scheduler``)
 SCHEDULERS = ("constant", "cosine")
 #: variants that start from the same seed's ``unified`` policy (a second stage of ``dpo_epochs``)
@@ -92,7 +95,7 @@ class AblationConfig:
     agent_overrides: Dict[str, Any] = field(default_factory=dict)
     train_eval_scenes: Optional[int] = None  # None = every train scene (evaluation is a cache lookup, cheap)
     workers: int = 2
-    variants: List[str] = field(default_factory=lambda: list(VARIANT_NAMES))
+    variants: List[str] = field(default_factory=lambda: list(DEFAULT_VARIANTS))
     references: bool = True  # PDM-Closed and human rows on the test split (evaluate_agent)
 
     def __post_init__(self) -> None:
@@ -146,6 +149,8 @@ class AblationConfig:
         if self.train_eval_scenes is not None:
             self.train_eval_scenes = _int("train_eval_scenes", self.train_eval_scenes, 1)
         self.workers = _int("workers", self.workers, 1)
+        if self.variants in ("all", ["all"]):
+            self.variants = list(VARIANT_NAMES)
         if not isinstance(self.variants, (list, tuple)) or not self.variants:
             _fail("variants", f"must be a non-empty list of {VARIANT_NAMES}, got {self.variants!r}")
         unknown = [v for v in self.variants if v not in VARIANT_NAMES]
@@ -222,6 +227,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
         dpo_epochs=1,
         batch_size=8,
         references=True,
+        variants=list(VARIANT_NAMES),
     ),
 }
 

@@ -190,3 +190,14 @@ def test_cli_ablate_validates_config(tmp_path, capsys):
     bad.write_text("anchors: 100\n")
     assert main(["ablate", "--preset", "tiny", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "AblationConfig.anchors" in capsys.readouterr().err
+
+
+def test_default_variants_leave_out_the_supplementary_run_and_all_adds_it():
+    from navsim_drivedpo.experiments.ablation_config import DEFAULT_VARIANTS
+
+    assert preset("proving-ground").variants == list(DEFAULT_VARIANTS)
+    assert "unified_xyth" not in DEFAULT_VARIANTS and "control" in DEFAULT_VARIANTS
+    assert AblationConfig(variants=["all"]).variants == list(VARIANT_NAMES)
+    assert AblationConfig(variants=["dpo_imitation", "unified"]).variants == ["unified", "dpo_imitation"]
+    with pytest.raises(ValueError, match=r"AblationConfig\.scheduler: must be one of"):
+        AblationConfig(scheduler="linear")
