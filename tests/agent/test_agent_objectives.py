@@ -104,6 +104,12 @@ def test_constructor_groups_the_yaml_keys(light_agent):
         light_agent(imitation_poses="all")
 
 
+# The fixtures were written with torch 2.13 on 2 threads. The thread count (OMP_NUM_THREADS=1) and the torch
+# release (NAVSIM v1.1's 2.0.1) change the rounding of some kernels: measured up to 2.5e-7 absolute on these logits,
+# while a wrongly loaded tensor changes them by orders of magnitude more.
+TOL = {"rtol": 1e-5, "atol": 1e-5}
+
+
 def _expected():
     return torch.load(os.path.join(FIXTURES, "tiny_expected.pt"), weights_only=True)
 
@@ -118,16 +124,16 @@ def test_pre_objective_checkpoints_load(loss):
     agent.eval()
     with torch.no_grad():
         pred = agent(exp["features"])
-    torch.testing.assert_close(pred["logits"], exp[loss]["logits"], rtol=0, atol=0)
+    torch.testing.assert_close(pred["logits"], exp[loss]["logits"], **TOL)
     assert torch.equal(pred["anchor_index"], exp[loss]["anchor_index"])
     if loss == "dpo":  # the reference was loaded from reference_policy.*, not copied from the policy
         with torch.no_grad():
             torch.testing.assert_close(
-                agent.objective.reference(exp["features"])["logits"], exp[loss]["reference_logits"], rtol=0, atol=0
+                agent.objective.reference(exp["features"])["logits"], exp[loss]["reference_logits"], **TOL
             )
         assert not torch.allclose(exp[loss]["reference_logits"], exp[loss]["logits"])
     if loss == "score":
-        torch.testing.assert_close(pred["score_logit_nc"], exp[loss]["score_logit_nc"], rtol=0, atol=0)
+        torch.testing.assert_close(pred["score_logit_nc"], exp[loss]["score_logit_nc"], **TOL)
     # and the round trip through today's save keeps the format-v1 keys
     obj = torch.load(path, weights_only=True)
     assert obj["format"] == "drivedpo-agent" and obj["version"] == 1 and obj["loss"] == loss
