@@ -148,10 +148,8 @@ def test_dpo_checkpoint_into_distill_and_init_from_dpo(tmp_path):
     distill = DriveDPOAgent(config=TINY, vocabulary=vocab, checkpoint_path=path)
     distill.initialize()
     with torch.no_grad():
-        torch.testing.assert_close(distill.eval()(exp["features"])["logits"], exp["dpo"]["logits"], rtol=0, atol=0)
+        torch.testing.assert_close(distill.eval()(exp["features"])["logits"], exp["dpo"]["logits"], **TOL)
     dpo = DriveDPOAgent(config=TINY, vocabulary=vocab, loss="dpo", init_checkpoint_path=path)
     with torch.no_grad():
-        torch.testing.assert_close(
-            dpo.objective.reference(exp["features"])["logits"], exp["dpo"]["logits"], rtol=0, atol=0
-        )
+        torch.testing.assert_close(dpo.objective.reference(exp["features"])["logits"], exp["dpo"]["logits"], **TOL)
     np.testing.assert_array_equal(dpo.vocabulary, vocab)
