@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import zipfile
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional
@@ -20,6 +21,7 @@ import numpy as np
 
 from ..common import dataclasses as nd
 from ..common.atomic import atomic_open
+from ..common.bounded_io import check_npy_header, read_regular_file
 from ..common.errors import SceneFormatError
 from .metric_scene import MAP_LAYERS, NUM_OBS_STEPS, OBJECT_TYPES, EgoState, MapPolygons, MetricScene, TrackedObjects
 
@@ -146,26 +148,120 @@ def _savez_fast(fh, arrays: Dict[str, np.ndarray]) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- reading
-def _read_npz(path: str) -> Dict[str, np.ndarray]:
+#: the most bytes a scene archive may hold uncompressed (all members together; a synthetic scene with sensors
+#: holds ~6 MB, a NAVSIM scene with 8 full-size cameras x 4 frames ~250 MB); checked against the zip and npy
+#: headers before anything is decompressed
+MAX_SCENE_BYTES = 1 << 30
+#: the largest scene file read at all
+MAX_SCENE_FILE_BYTES = 1 << 30
+#: the largest ``header`` member (JSON)
+MAX_HEADER_BYTES = 64 << 20
+
+#: the members a scene file may have (besides ``lidar_<i>`` and ``cam_<i>_<camera>_<attr>``, which the header lists)
+FIXED_MEMBERS = frozenset(
+    {
+        "header",
+        "ego_rear_axle",
+        "ego_velocity",
+        "ego_acceleration",
+        "map_coords",
+        "map_offsets",
+        "centerline",
+        "obj_present",
+        "obj_poses",
+        "obj_velocities",
+        "obj_sizes",
+        "reference",
+        "human_trajectory",
+    }
+)
+SENSOR_SCENE_MEMBERS = frozenset(
+    {
+        "frame_ego_pose",
+        "frame_ego_velocity",
+        "frame_ego_acceleration",
+        "frame_driving_command",
+        "ann_boxes",
+        "ann_offsets",
+        "ann_velocity",
+    }
+)
+_CAMERA_ATTRS = ("image", "sensor2lidar_rotation", "sensor2lidar_translation", "intrinsics")
+_MEMBER_RE = re.compile(
+    r"^(?:lidar_\d{1,4}|cam_\d{1,4}_(?:" + "|".join(nd.CAMERA_NAMES) + r")_(?:" + "|".join(_CAMERA_ATTRS) + r"))$"
+)
+
+
+def _member_header(path: str, zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str) -> None:
+    """Check a member's npy header (dtype, shape) against its zip header's uncompressed size, reading (so
+    decompressing) only the npy header itself."""
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as e:
-        raise SceneFormatError(path, "<file>", f"cannot read: {e.strerror}") from None
+        with zf.open(info) as member:
+            check_npy_header(member, info.file_size, lambda reason: SceneFormatError(path, key, reason))
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise SceneFormatError(path, key, f"corrupt or truncated data ({e})") from None
+
+
+def _read_npz(path: str, max_bytes: int = MAX_SCENE_BYTES) -> Dict[str, np.ndarray]:
+    """The arrays of a scene archive, read boundedly: only a regular file (no FIFO, no device); every member
+    named like a scene member (:data:`FIXED_MEMBERS`, :data:`SENSOR_SCENE_MEMBERS`, ``lidar_<i>``,
+    ``cam_<i>_<camera>_<attr>``), stored or deflated, and all of them together at most ``max_bytes``
+    uncompressed by their zip headers, each npy header consistent with its zip header -- all checked before
+    any array data is decompressed (zipfile then stops each member at its stated size and checks its CRC)."""
+    raw = read_regular_file(path, MAX_SCENE_FILE_BYTES, lambda reason: SceneFormatError(path, "<file>", reason))
     try:
         zf = zipfile.ZipFile(io.BytesIO(raw))
-    except zipfile.BadZipFile:
+    except (zipfile.BadZipFile, ValueError, EOFError):
         raise SceneFormatError(path, "<file>", "not a scene archive (truncated or corrupt npz/zip)") from None
     out: Dict[str, np.ndarray] = {}
     with zf:
-        for name in zf.namelist():
+        infos = zf.infolist()
+        seen = set()
+        total = 0
+        for info in infos:
+            name = info.filename
             key = name[:-4] if name.endswith(".npy") else name
+            if not name.endswith(".npy") or not (
+                key in FIXED_MEMBERS or key in SENSOR_SCENE_MEMBERS or _MEMBER_RE.match(key)
+            ):
+                raise SceneFormatError(path, key, "unknown member (not part of a scene file)")
+            if key in seen:
+                raise SceneFormatError(path, key, "duplicate member")
+            seen.add(key)
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise SceneFormatError(path, key, f"unsupported zip compression {info.compress_type}")
+            if key == "header" and info.file_size > MAX_HEADER_BYTES:
+                raise SceneFormatError(path, key, f"{info.file_size} bytes, more than {MAX_HEADER_BYTES}")
+            total += info.file_size
+            if total > max_bytes:
+                raise SceneFormatError(
+                    path,
+                    key,
+                    f"the members hold more than {max_bytes} bytes uncompressed (refused before decompressing)",
+                )
+        for info in infos:
+            _member_header(path, zf, info, info.filename[:-4])
+        for info in infos:
+            key = info.filename[:-4]
             try:
-                with zf.open(name) as member:
+                with zf.open(info) as member:
                     out[key] = np.lib.format.read_array(member, allow_pickle=False)
             except (zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
                 raise SceneFormatError(path, key, f"corrupt or truncated data ({e})") from None
     return out
+
+
+def _check_members(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.ndarray]) -> None:
+    """Refuse members the (validated) header does not account for (a ``lidar_<i>`` / camera member it does not
+    list, sensor-scene arrays of a scene without one)."""
+    expected = set(FIXED_MEMBERS) - {"header"}
+    s = header.get("scene")
+    if s is not None:
+        expected |= SENSOR_SCENE_MEMBERS
+        expected |= {f"lidar_{i}" for i in s["lidar_frames"]}
+        expected |= {f"cam_{i}_{name}_{attr}" for i, name in s["cameras"] for attr in _CAMERA_ATTRS}
+    for key in sorted(set(arrays) - expected):
+        raise SceneFormatError(path, key, "unknown member (the header does not list it)")
 
 
 def _need(path, arrays, name, kind, shape, finite=True) -> np.ndarray:
@@ -402,6 +498,7 @@ def load_scene(path: str, with_sensors: bool = True) -> SceneRecord:
             f"unknown format version {header.get('version')!r} (this build reads version {FORMAT_VERSION})",
         )
     _validate(path, header, arrays)
+    _check_members(path, header, arrays)
     metric = _unpack_metric(header["metric"], arrays)
     scene = _unpack_scene(header["scene"], arrays) if (with_sensors and header.get("scene") is not None) else None
     return SceneRecord(metric, scene)

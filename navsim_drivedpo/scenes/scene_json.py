@@ -17,6 +17,7 @@ from typing import Any, Dict, List
 
 import numpy as np
 
+from ..common.bounded_io import read_regular_file
 from ..common.errors import SceneFormatError
 from ..common.vehicle import (
     PACIFICA_FRONT_LENGTH,
@@ -32,56 +33,183 @@ from .observation import GlobalBox, interpolate_observation
 FORMAT = "pdm-scene/1"
 
 
-def _get(path, d, key, typ, where):
-    if not isinstance(d, dict) or key not in d:
-        raise SceneFormatError(path, f"{where}{key}", "missing")
-    v = d[key]
+#: the largest JSON scene file read (a real NAVSIM scene with a 100 m map is a few MB)
+MAX_JSON_BYTES = 512 << 20
+#: the deepest nesting of arrays / objects (the format itself needs 6: map.polygons[i].exterior[j])
+MAX_JSON_DEPTH = 32
+#: bounds of the values (far beyond any real scene; they keep shapely / GEOS and the time arithmetic exact)
+MAX_COORD = 1e8  # |x|, |y| in metres (UTM northings are < 1e7)
+MAX_HEADING = 1e4  # |heading| in radians (normalised on import where NAVSIM does)
+MAX_SPEED = 1e3  # |vx|, |vy| in m/s
+MAX_ACCEL = 1e4  # |ax|, |ay| in m/s^2
+MAX_SIZE = 1e3  # object length / width / height in metres
+MAX_RADIUS = 1e5  # map.radius in metres (NAVSIM: 100)
+MAX_TIME_US = 10**18  # ego.time_us (int64 microseconds, with room for the 5 s horizon)
+MAX_STEPS_PER_HALF_SECOND = 1000  # tracked_objects.interval_s >= 0.5 ms
+
+
+def _get(path, d, key, typ, where, lo=None, hi=None, optional=False, default=None):
+    """``d[key]`` checked: present (unless ``optional``), of type ``typ`` (``float``: any JSON number, finite),
+    within ``[lo, hi]`` for numbers; :class:`SceneFormatError` naming ``where + key`` otherwise."""
+    field = f"{where}{key}"
+    if not isinstance(d, dict):
+        raise SceneFormatError(path, where.rstrip(".") or "<root>", f"expected an object, got {_tname(d)}")
+    if key not in d or (optional and d[key] is None):  # an optional field may also be null
+        if optional:
+            return default
+        raise SceneFormatError(path, field, "missing")
+    return _check(path, d[key], field, typ, lo, hi)
+
+
+def _tname(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), type(v).__name__
+    )
+
+
+def _check(path, v, field, typ, lo=None, hi=None):
     if typ is float:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise SceneFormatError(path, f"{where}{key}", f"expected a number, got {type(v).__name__}")
-        v = float(v)
+            raise SceneFormatError(path, field, f"expected a number, got {_tname(v)}")
+        try:
+            v = float(v)
+        except OverflowError:
+            raise SceneFormatError(path, field, "number out of range") from None
         if not math.isfinite(v):
-            raise SceneFormatError(path, f"{where}{key}", "non-finite value")
-        return v
-    if typ is int:
+            raise SceneFormatError(path, field, "non-finite value")
+    elif typ is int:
         if isinstance(v, bool) or not isinstance(v, int):
-            raise SceneFormatError(path, f"{where}{key}", f"expected an integer, got {type(v).__name__}")
-        return v
-    if not isinstance(v, typ):
-        raise SceneFormatError(path, f"{where}{key}", f"expected {typ.__name__}, got {type(v).__name__}")
+            raise SceneFormatError(path, field, f"expected an integer, got {_tname(v)}")
+    elif typ is str:
+        if not isinstance(v, str):
+            raise SceneFormatError(path, field, f"expected a string, got {_tname(v)}")
+    elif not isinstance(v, typ):
+        want = {dict: "an object", list: "a list"}.get(typ, typ.__name__)
+        raise SceneFormatError(path, field, f"expected {want}, got {_tname(v)}")
+    if lo is not None and v < lo:
+        raise SceneFormatError(path, field, f"{v} is below the minimum {lo}")
+    if hi is not None and v > hi:
+        raise SceneFormatError(path, field, f"{v} is above the maximum {hi}")
     return v
 
 
-def _array(path, value, field, width=None, min_len=1) -> np.ndarray:
+def _str_list(path, v, field) -> List[str]:
+    _check(path, v, field, list)
+    return [_check(path, x, f"{field}[{i}]", str) for i, x in enumerate(v)]
+
+
+def _array(path, value, field, width=None, min_len=1, bounds=None) -> np.ndarray:
+    """A (>= min_len, width) float array of a list of number lists; ``bounds`` = per-column max |value|."""
+    _check(path, value, field, list)
+    for i, row in enumerate(value):
+        if not isinstance(row, list):
+            raise SceneFormatError(path, f"{field}[{i}]", f"expected a list of numbers, got {_tname(row)}")
+        if width is not None and len(row) != width:
+            raise SceneFormatError(path, f"{field}[{i}]", f"expected {width} numbers, got {len(row)}")
+        for j, x in enumerate(row):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise SceneFormatError(path, f"{field}[{i}][{j}]", f"expected a number, got {_tname(x)}")
     try:
         a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise SceneFormatError(path, field, "not a numeric array") from None
+    except (TypeError, ValueError, OverflowError):
+        raise SceneFormatError(path, field, "not a numeric array (rows of different lengths?)") from None
     if a.ndim != 2 or (width is not None and a.shape[1] != width) or len(a) < min_len:
         raise SceneFormatError(path, field, f"expected shape (>= {min_len}, {width}), got {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise SceneFormatError(path, field, "non-finite value (NaN/inf)")
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise SceneFormatError(path, f"{field}[{bad[0]}][{bad[1]}]", "non-finite value (NaN/inf)")
+    if bounds is not None:
+        for j, lim in enumerate(bounds):
+            if lim is not None and len(a) and np.abs(a[:, j]).max() > lim:
+                i = int(np.argmax(np.abs(a[:, j])))
+                raise SceneFormatError(path, f"{field}[{i}][{j}]", f"{a[i, j]} is beyond +-{lim}")
     return a
 
 
+def _check_depth(path: str, text: str) -> None:
+    """Refuse JSON nested deeper than :data:`MAX_JSON_DEPTH` before parsing it (brackets inside strings do not
+    count)."""
+    import re
+
+    stripped = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text)
+    b = np.frombuffer(stripped.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    step = np.isin(b, (ord("["), ord("{"))).astype(np.int32) - np.isin(b, (ord("]"), ord("}"))).astype(np.int32)
+    if len(step) and int(np.cumsum(step).max()) > MAX_JSON_DEPTH:
+        raise SceneFormatError(path, "<file>", f"nested more than {MAX_JSON_DEPTH} levels deep")
+
+
+def _polygon(path, p, where) -> np.ndarray:
+    """A map polygon's exterior: >= 3 finite points within :data:`MAX_COORD`, a valid polygon of positive area."""
+    import shapely
+
+    ext = _array(path, _get(path, p, "exterior", list, where), f"{where}exterior", 2, 3, (MAX_COORD, MAX_COORD))
+    poly = shapely.Polygon(ext)
+    if not (poly.area > 0.0):
+        raise SceneFormatError(path, f"{where}exterior", "degenerate polygon (zero area)")
+    if not poly.is_valid:
+        raise SceneFormatError(path, f"{where}exterior", f"invalid polygon ({shapely.is_valid_reason(poly)})")
+    return ext
+
+
+def _tracked_object(path, o, where):
+    typ = _get(path, o, "type", str, where)
+    if typ not in OBJECT_TYPES:
+        raise SceneFormatError(path, f"{where}type", f"unknown object type '{typ}'")
+    token = _get(path, o, "token", str, where)
+    x = _get(path, o, "x", float, where, -MAX_COORD, MAX_COORD)
+    y = _get(path, o, "y", float, where, -MAX_COORD, MAX_COORD)
+    heading = _get(path, o, "heading", float, where, -MAX_HEADING, MAX_HEADING)
+    length = _get(path, o, "length", float, where, None, MAX_SIZE)
+    width = _get(path, o, "width", float, where, None, MAX_SIZE)
+    height = _get(path, o, "height", float, where, -MAX_SIZE, MAX_SIZE)
+    if length <= 0 or width <= 0:
+        raise SceneFormatError(path, f"{where}length", "object length and width must be > 0")
+    vx = _get(path, o, "vx", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
+    vy = _get(path, o, "vy", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
+    h = math.atan2(math.sin(heading), math.cos(heading))  # normalize_angle, as NAVSIM
+    return GlobalBox(token, typ, x, y, h, length, width, height, vx, vy)
+
+
+def _opt_str(path, d, key, default: str) -> str:
+    v = _get(path, d, key, str, "", optional=True, default=None)
+    return default if v is None else v
+
+
 def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene:
+    """A MetricScene of a parsed pdm-scene/1 document; every type and range is checked before anything is
+    computed (:class:`SceneFormatError` naming the file, the field path and the reason)."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise SceneFormatError(
             path, "format", f"expected '{FORMAT}', got {d.get('format') if isinstance(d, dict) else type(d).__name__!r}"
         )
     name = _get(path, d, "name", str, "")
+    token = _opt_str(path, d, "token", name)
+    log_name = _opt_str(path, d, "log_name", name)
+    family = _opt_str(path, d, "family", "")
+    description = _opt_str(path, d, "description", "")
+    ref_origin = _get(path, d, "reference_origin", str, "", optional=True, default=None)
     ego = _get(path, d, "ego", dict, "")
-    time_us = _get(path, ego, "time_us", int, "ego.")
+    time_us = _get(path, ego, "time_us", int, "ego.", 0, MAX_TIME_US)
     ra = _get(path, ego, "rear_axle", dict, "ego.")
-    rear = np.array([_get(path, ra, k, float, "ego.rear_axle.") for k in ("x", "y", "heading")])
+    rear = np.array(
+        [
+            _get(path, ra, "x", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
+            _get(path, ra, "y", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
+            _get(path, ra, "heading", float, "ego.rear_axle.", -MAX_HEADING, MAX_HEADING),
+        ]
+    )
     vel = _get(path, ego, "velocity", dict, "ego.")
     acc = _get(path, ego, "acceleration", dict, "ego.")
-    v = np.array([_get(path, vel, k, float, "ego.velocity.") for k in ("x", "y")], dtype=np.float32).astype(np.float64)
-    a = np.array([_get(path, acc, k, float, "ego.acceleration.") for k in ("x", "y")], dtype=np.float32).astype(
-        np.float64
-    )
-    veh = d.get("vehicle")
-    if isinstance(veh, dict):
+    v = np.array(
+        [_get(path, vel, k, float, "ego.velocity.", -MAX_SPEED, MAX_SPEED) for k in ("x", "y")], dtype=np.float32
+    ).astype(np.float64)
+    a = np.array(
+        [_get(path, acc, k, float, "ego.acceleration.", -MAX_ACCEL, MAX_ACCEL) for k in ("x", "y")], dtype=np.float32
+    ).astype(np.float64)
+    for k in ("tire_steering_angle", "angular_velocity", "angular_acceleration", "tire_steering_rate"):
+        _get(path, ego, k, float, "ego.", optional=True)
+    veh = _get(path, d, "vehicle", dict, "", optional=True)
+    if veh is not None:
         expect = {
             "width": PACIFICA_WIDTH,
             "front_length": PACIFICA_FRONT_LENGTH,
@@ -89,85 +217,92 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
             "wheel_base": PACIFICA_WHEEL_BASE,
         }
         for k, val in expect.items():
-            if k in veh and abs(float(veh[k]) - val) > 1e-9:
+            got = _get(path, veh, k, float, "vehicle.", optional=True)
+            if got is not None and abs(got - val) > 1e-9:
                 warnings.warn(
                     f"{path}: vehicle.{k} = {veh[k]} differs from the Pacifica value {val}; "
                     "NAVSIM v1.1 always scores with the Pacifica, and so does this scorer"
                 )
     mp = _get(path, d, "map", dict, "")
-    radius = _get(path, mp, "radius", float, "map.")
+    radius = _get(path, mp, "radius", float, "map.", 0.0, MAX_RADIUS)
+    if radius <= 0:
+        raise SceneFormatError(path, "map.radius", f"must be > 0, got {radius}")
     raw: List[RawMapObject] = []
     for i, p in enumerate(_get(path, mp, "polygons", list, "map.")):
         where = f"map.polygons[{i}]."
         layer = _get(path, p, "layer", str, where)
         if layer not in KNOWN_RAW_LAYERS:
             continue  # other SemanticMapLayer names are accepted and ignored, like NAVSIM
-        ext = _array(path, _get(path, p, "exterior", list, where), f"{where}exterior", 2, 3)
-        raw.append(RawMapObject(_get(path, p, "token", str, where), layer, ext, str(p.get("roadblock_id", "") or "")))
-    center = rear[:2] + REAR_AXLE_TO_CENTER * np.array([math.cos(rear[2]), math.sin(rear[2])])
-    dmap = build_drivable_map(raw, center, radius)
+        ptoken = _get(path, p, "token", str, where)
+        rb = _get(path, p, "roadblock_id", str, where, optional=True, default="")
+        raw.append(RawMapObject(ptoken, layer, _polygon(path, p, where), rb))
     route = _get(path, d, "route", dict, "")
-    lane_ids = [str(x) for x in _get(path, route, "lane_ids", list, "route.")]
-    rb_ids = [str(x) for x in route.get("roadblock_ids", [])]
-    centerline = _array(path, _get(path, d, "centerline", list, ""), "centerline", 3, 2)
+    lane_ids = _str_list(path, _get(path, route, "lane_ids", list, "route."), "route.lane_ids")
+    rb_ids = _str_list(
+        path, _get(path, route, "roadblock_ids", list, "route.", optional=True, default=[]), "route.roadblock_ids"
+    )
+    centerline = _array(
+        path, _get(path, d, "centerline", list, ""), "centerline", 3, 2, (MAX_COORD, MAX_COORD, MAX_HEADING)
+    )
     tob = _get(path, d, "tracked_objects", dict, "")
     interval = _get(path, tob, "interval_s", float, "tracked_objects.")
-    frames = _get(path, tob, "frames", list, "tracked_objects.")
+    if not (0.5 / MAX_STEPS_PER_HALF_SECOND <= interval <= 0.5):
+        raise SceneFormatError(
+            path, "tracked_objects.interval_s", f"{interval} s: must be in [{0.5 / MAX_STEPS_PER_HALF_SECOND}, 0.5] s"
+        )
     step = 0.5 / interval
-    if interval <= 0 or abs(step - round(step)) > 1e-9:
+    if abs(step - round(step)) > 1e-9:
         raise SceneFormatError(path, "tracked_objects.interval_s", f"{interval} s does not divide 0.5 s")
     step = int(round(step))
+    frames = _get(path, tob, "frames", list, "tracked_objects.")
     need = 10 * step + 1
     if len(frames) < need:
         raise SceneFormatError(
             path, "tracked_objects.frames", f"{len(frames)} frames at {interval} s; the 5 s observation needs {need}"
         )
-    sel = []
-    for j in range(11):
-        boxes = []
-        for k, o in enumerate(frames[j * step]):
-            where = f"tracked_objects.frames[{j * step}][{k}]."
-            typ = _get(path, o, "type", str, where)
-            if typ not in OBJECT_TYPES:
-                raise SceneFormatError(path, f"{where}type", f"unknown object type '{typ}'")
-            vals = [_get(path, o, f, float, where) for f in ("x", "y", "heading", "length", "width", "height")]
-            vx = float(o.get("vx", 0.0))
-            vy = float(o.get("vy", 0.0))
-            if not (math.isfinite(vx) and math.isfinite(vy)):
-                raise SceneFormatError(path, f"{where}vx", "non-finite velocity")
-            if vals[3] <= 0 or vals[4] <= 0:
-                raise SceneFormatError(path, f"{where}length", "object length and width must be > 0")
-            h = math.atan2(math.sin(vals[2]), math.cos(vals[2]))  # normalize_angle, as NAVSIM
-            boxes.append(
-                GlobalBox(
-                    _get(path, o, "token", str, where), typ, vals[0], vals[1], h, vals[3], vals[4], vals[5], vx, vy
-                )
-            )
-        sel.append(boxes)
-    objects = interpolate_observation(sel, np.arange(11) * 0.5)
-    tl = d.get("traffic_lights") or {}
-    red = tl.get("red_lane_connector_ids") or []
-    red_steps = [[str(x) for x in (red[k] if k < len(red) else [])] for k in range(NUM_OBS_STEPS)]
+    parsed = []
+    for f, frame in enumerate(frames):  # every frame is checked; only those at 0, 0.5, ..., 5.0 s are used
+        _check(path, frame, f"tracked_objects.frames[{f}]", list)
+        parsed.append([_tracked_object(path, o, f"tracked_objects.frames[{f}][{k}].") for k, o in enumerate(frame)])
+    sel = [parsed[j * step] for j in range(11)]
+    tl = _get(path, d, "traffic_lights", dict, "", optional=True, default={})
+    _get(path, tl, "interval_s", float, "traffic_lights.", optional=True)
+    red = _get(path, tl, "red_lane_connector_ids", list, "traffic_lights.", optional=True, default=None) or []
+    red = [_str_list(path, x, f"traffic_lights.red_lane_connector_ids[{k}]") for k, x in enumerate(red)]
+    red_steps = [list(red[k]) if k < len(red) else [] for k in range(NUM_OBS_STEPS)]
     rt = _get(path, d, "reference_trajectory", dict, "")
     r_int = _get(path, rt, "interval_s", float, "reference_trajectory.")
     if abs(r_int - 0.1) > 1e-12:
         raise SceneFormatError(
             path, "reference_trajectory.interval_s", f"expected 0.1 s (PDM-Closed at 10 Hz), got {r_int}"
         )
-    cols = _get(path, rt, "columns", list, "reference_trajectory.")
+    cols = _str_list(path, _get(path, rt, "columns", list, "reference_trajectory."), "reference_trajectory.columns")
+    if len(set(cols)) != len(cols):
+        raise SceneFormatError(path, "reference_trajectory.columns", f"duplicate column names in {cols}")
+    for c in ("x", "y", "heading"):
+        if c not in cols:
+            raise SceneFormatError(path, "reference_trajectory.columns", f"missing column '{c}'")
+    col_bounds = {"x": MAX_COORD, "y": MAX_COORD, "heading": MAX_HEADING, "vx": MAX_SPEED, "vy": MAX_SPEED}
     states = _array(
-        path, _get(path, rt, "states", list, "reference_trajectory."), "reference_trajectory.states", len(cols), 41
+        path,
+        _get(path, rt, "states", list, "reference_trajectory."),
+        "reference_trajectory.states",
+        len(cols),
+        41,
+        [col_bounds.get(c, MAX_ACCEL) for c in cols],
     )
+    # -- everything is checked: compute
+    center = rear[:2] + REAR_AXLE_TO_CENTER * np.array([math.cos(rear[2]), math.sin(rear[2])])
+    dmap = build_drivable_map(raw, center, radius)
+    objects = interpolate_observation(sel, np.arange(11) * 0.5)
     ref = np.zeros((len(states), 8))
     for j, c in enumerate(REFERENCE_COLUMNS):
         if c in cols:
             ref[:, j] = states[:, cols.index(c)]
-        elif c in ("x", "y", "heading"):
-            raise SceneFormatError(path, "reference_trajectory.columns", f"missing column '{c}'")
     human = _reference_as_human(ref, rear)
     return MetricScene(
-        token=str(d.get("token", name)),
-        log_name=str(d.get("log_name", name)),
+        token=token,
+        log_name=log_name,
         ego=EgoState(int(time_us), rear, v, a),
         map=dmap,
         route_lane_ids=lane_ids,
@@ -176,11 +311,11 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         objects=objects,
         red_light_lane_connectors=red_steps,
         reference=ref,
-        reference_origin="navsim" if d.get("reference_origin") is None else str(d["reference_origin"]),
+        reference_origin="navsim" if ref_origin is None else ref_origin,
         human_trajectory=human,
         map_radius=radius,
-        family=str(d.get("family", "")),
-        extra={"human_from": "reference", "description": str(d.get("description", "")), "source": "pdm-scene/1"},
+        family=family,
+        extra={"human_from": "reference", "description": description, "source": "pdm-scene/1"},
     )
 
 
@@ -193,13 +328,20 @@ def _reference_as_human(ref: np.ndarray, rear: np.ndarray) -> np.ndarray:
 
 
 def load_scene_json(path: str) -> MetricScene:
+    """Read and validate a pdm-scene/1 file (a regular file of at most :data:`MAX_JSON_BYTES`, nesting at most
+    :data:`MAX_JSON_DEPTH` deep)."""
+    raw = read_regular_file(path, MAX_JSON_BYTES, lambda reason: SceneFormatError(path, "<file>", reason))
     try:
-        with open(path) as fh:
-            d = json.load(fh)
-    except OSError as e:
-        raise SceneFormatError(path, "<file>", f"cannot read: {e.strerror}") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneFormatError(path, "<file>", f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    _check_depth(path, text)
+    try:
+        d = json.loads(text)
     except json.JSONDecodeError as e:
         raise SceneFormatError(path, "<file>", f"not valid JSON (line {e.lineno}: {e.msg}; truncated?)") from None
+    except RecursionError:  # _check_depth bounds it; kept for safety
+        raise SceneFormatError(path, "<file>", "nested too deeply") from None
     return scene_from_json_dict(d, path)
 
 

@@ -8,14 +8,30 @@ from typing import Tuple
 SCORE_FILE_KEYS: Tuple[str, ...] = ("nc", "dac", "ddc", "ep", "ttc", "c", "score", "progress_raw")
 
 
+#: the largest candidate file read (8192 anchors x 40 poses x 3 in float64 is 7.9 MB)
+MAX_CANDIDATES_BYTES = 1 << 30
+
+
 def load_candidates(path: str):
-    """An (N, T, 3) candidate array from a single ``.npy`` file (no pickles)."""
+    """An (N, T, 3) candidate array from a single ``.npy`` file (no pickles): a regular file of at most
+    :data:`MAX_CANDIDATES_BYTES` whose npy header matches its size (checked before the array is allocated)."""
+    import io
+
     import numpy as np
 
+    from ..common.bounded_io import check_npy_header, read_regular_file
+
+    def fail(reason: str) -> ValueError:
+        return ValueError(f"{path}: cannot read candidates ({reason})")
+
+    raw = read_regular_file(path, MAX_CANDIDATES_BYTES, fail)
+    if not raw:
+        raise fail("empty file")
+    check_npy_header(io.BytesIO(raw), len(raw), fail)
     try:
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: cannot read candidates ({e})") from None
+        arr = np.load(io.BytesIO(raw), allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise fail(str(e)) from None
     if not hasattr(arr, "shape"):
         raise ValueError(f"{path}: expected a single .npy array of shape (N, T, 3)")
     return arr
