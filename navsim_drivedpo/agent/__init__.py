@@ -4,7 +4,8 @@ Public API::
 
     DriveDPOAgent(config=..., vocabulary_path=..., checkpoint_path=None, pdms_cache_path=None,
                   lr=1e-4, loss="distill" | "dpo" | "score", trajectory_sampling=None, ...)
-    agent_from_yaml(path, **overrides)          the same agent from agent_configs/*.yaml
+    agent_from_yaml(path, **overrides)          the same agent from a YAML (NAVSIM's Hydra format)
+    shipped_agent_yaml(name)                    path of a shipped YAML (drivedpo_agent, drivedpo_agent_light)
     CameraFeatureBuilder, LidarFeatureBuilder, StatusFeatureBuilder, build_feature_builders
     TrajectoryTargetBuilder, ScoreTargetBuilder, SCORE_KEYS
     ScoreHeads                                  per-metric heads of the score-learning baseline
@@ -20,7 +21,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the same names, for type checkers and the layer test
     from .checkpoint import read_checkpoint, read_state_dict, save_agent_checkpoint, strip_prefix
-    from .config_loading import agent_from_yaml, instantiate, load_agent_yaml
+    from .config_loading import agent_from_yaml, instantiate, load_agent_yaml, shipped_agent_yaml
     from .drivedpo_agent import LOSSES, DriveDPOAgent, model_config_from
     from .features import (
         CameraFeatureBuilder,
@@ -47,6 +48,7 @@ _LAZY = {
     "agent_from_yaml": ".config_loading",
     "instantiate": ".config_loading",
     "load_agent_yaml": ".config_loading",
+    "shipped_agent_yaml": ".config_loading",
     "LOSSES": ".drivedpo_agent",
     "DriveDPOAgent": ".drivedpo_agent",
     "model_config_from": ".drivedpo_agent",
@@ -93,6 +95,7 @@ __all__ = [
     "instantiate",
     "lidar_histogram",
     "load_agent_yaml",
+    "shipped_agent_yaml",
     "model_config_from",
     "read_checkpoint",
     "read_state_dict",

@@ -24,7 +24,31 @@ import yaml
 
 from ..common.errors import ConfigTargetError
 
-__all__ = ["load_agent_yaml", "instantiate", "agent_from_yaml", "locate", "check_targets", "ALLOWED_TARGETS"]
+__all__ = [
+    "load_agent_yaml",
+    "instantiate",
+    "agent_from_yaml",
+    "locate",
+    "check_targets",
+    "ALLOWED_TARGETS",
+    "SHIPPED_AGENT_DIR",
+    "shipped_agent_yaml",
+]
+
+#: The agent YAMLs shipped inside the package (wheel data): NAVSIM's Hydra config group ``agent`` of the search-path
+#: plugin ``hydra_plugins/drivedpo_searchpath`` (``pkg://navsim_drivedpo.agent.configs``); ``agent_configs/`` in the
+#: source checkout links here.
+SHIPPED_AGENT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs", "agent")
+
+
+def shipped_agent_yaml(name: str = "drivedpo_agent_light") -> str:
+    """The path of a shipped agent YAML: ``drivedpo_agent`` (paper model) or ``drivedpo_agent_light``."""
+    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
+    path = os.path.join(SHIPPED_AGENT_DIR, stem + ".yaml")
+    if os.sep in stem or "/" in stem or not os.path.isfile(path):
+        have = sorted(f[: -len(".yaml")] for f in os.listdir(SHIPPED_AGENT_DIR) if f.endswith(".yaml"))
+        raise ValueError(f"{SHIPPED_AGENT_DIR}: no shipped agent config {name!r} (shipped: {', '.join(have)})")
+    return path
 
 
 def _drivedpo_agent() -> Any:

@@ -14,8 +14,10 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
-ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-LIGHT_AGENT = os.path.join(ROOT, "agent_configs", "drivedpo_agent_light.yaml")
+from ..agent.config_loading import shipped_agent_yaml
+
+#: the shipped light agent YAML (package data: a non-editable install finds it too)
+LIGHT_AGENT = shipped_agent_yaml("drivedpo_agent_light")
 
 #: (variant, paradigm, supervision) in table order; ``control`` = ``unified`` continued for the DPO epochs
 VARIANTS: Tuple[Tuple[str, str, str], ...] = (

@@ -14,13 +14,16 @@ import os
 import time
 from typing import Dict, List, Optional
 
-#: the agent the demo trains: agent_configs/drivedpo_agent_light.yaml (every other key there is the
-#: DriveDPOAgent default; tests/experiments/test_demo.py checks that the two build the same agent). Written
-#: into the output folder, so the demo needs no source checkout.
+#: the agent the demo trains: the shipped drivedpo_agent_light.yaml (every other key there is the DriveDPOAgent
+#: default; tests/experiments/test_demo.py checks that the two build the same agent) except the output sampling:
+#: the demo's trajectories are the anchors themselves (40 poses at 0.1 s), so its test-split PDMS is the score of
+#: the selected anchor, while the shipped YAML outputs NAVSIM's 8 poses at 0.5 s. Written into the output folder,
+#: so the demo needs no source checkout.
 LIGHT_AGENT_CONFIG = {
     "_target_": "navsim_drivedpo.agent.DriveDPOAgent",
     "_convert_": "all",
     "config": {"preset": "light", "use_camera": True},
+    "trajectory_sampling": None,
 }
 COLUMNS = (
     ("no_at_fault_collisions", "NC"),

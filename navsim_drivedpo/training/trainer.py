@@ -41,6 +41,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 import torch
 
+from ..agent.config_loading import shipped_agent_yaml
 from ..common.atomic import atomic_write_text, atomic_write_with
 
 STAGES = ("distill", "dpo")
@@ -66,7 +67,7 @@ class TrainConfig:
     scenes: str
     pdms_cache: str
     out: str
-    agent: str = "agent_configs/drivedpo_agent_light.yaml"
+    agent: str = field(default_factory=lambda: shipped_agent_yaml("drivedpo_agent_light"))  # package data
     agent_overrides: Dict[str, Any] = field(default_factory=dict)
     train_split: Optional[str] = "train"
     seed: int = 0

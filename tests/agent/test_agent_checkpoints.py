@@ -142,7 +142,7 @@ def test_agent_from_light_yaml(vocab_path, records, monkeypatch):
     assert agent.lr == pytest.approx(1e-4) and agent.checkpoint_path is None
     assert agent.safety_dpo_config.distillation.w1 == pytest.approx(0.1)
     traj = agent.compute_trajectory(records[0].scene.get_agent_input())
-    assert traj.poses.shape == (40, 3)
+    assert traj.poses.shape == (8, 3)  # NAVSIM v1.1's sampling (the YAML's trajectory_sampling), from 40-pose anchors
     # the shipped default vocabulary when vocabulary_path is null
     default = agent_from_yaml(LIGHT_YAML)
     assert default.num_anchors == 256 and default.vocabulary_path.endswith("drivedpo_synthetic_256.npy")

@@ -122,6 +122,7 @@ def test_cache_lookup_evaluation_equals_evaluate_agent(tiny, tmp_path):
             cfg.agent,
             os.path.join(out, r["policy"]),
             vocabulary_path=os.path.join(out, f"anchors_{cfg.anchors}.npy"),
+            trajectory_sampling=None,  # the anchor itself (40 x 0.1 s), as scored in its cache row
             **({"loss": "score"} if v == "score" else {}),
         )
         df = evaluate_agent(

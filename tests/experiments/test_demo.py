@@ -37,14 +37,17 @@ def test_demo_tiny(tmp_path):
 
 
 def test_demo_agent_matches_shipped_light_config(tmp_path):
-    """The demo's built-in agent YAML builds the same agent as agent_configs/drivedpo_agent_light.yaml."""
-    shipped = ROOT / "agent_configs" / "drivedpo_agent_light.yaml"
-    if not shipped.is_file():
-        pytest.skip("agent_configs/ not in this checkout")
-    from navsim_drivedpo.agent.config_loading import agent_from_yaml
+    """The demo's built-in agent YAML builds the same agent as the shipped drivedpo_agent_light.yaml, except the
+    output sampling: the anchors' own (40 x 0.1 s) in the demo, NAVSIM's 8 x 0.5 s in the shipped YAML."""
+    from navsim_drivedpo.agent.config_loading import agent_from_yaml, shipped_agent_yaml
 
     ours = agent_from_yaml(demo.write_light_agent_yaml(str(tmp_path / "a.yaml")))
-    ref = agent_from_yaml(str(shipped))
+    ref = agent_from_yaml(shipped_agent_yaml("drivedpo_agent_light"))
+    assert (ours.output_sampling.num_poses, ours.output_sampling.interval_length) == (40, 0.1)
+    assert (ref.output_sampling.num_poses, ref.output_sampling.interval_length) == (8, 0.5)
+    assert ours.anchor_sampling == ours.output_sampling
+    ref = agent_from_yaml(shipped_agent_yaml("drivedpo_agent_light"), trajectory_sampling=None)
+    assert repr(ours.settings) == repr(ref.settings)
     for attr in ("model_config", "distillation_config", "safety_dpo_config", "score_learning_config"):
         assert repr(getattr(ours, attr)) == repr(getattr(ref, attr)), attr
     simple = (int, float, str, bool, type(None))
