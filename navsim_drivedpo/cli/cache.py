@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 
+from .arg_types import finite_float, positive_int
 from .exit_codes import FAILURE, OK
 
 MAX_LISTED = 20
@@ -127,7 +128,9 @@ def register(sub) -> None:
     src = b.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenes", metavar="DIR", help="directory of *.scene.npz files (recursively)")
     src.add_argument("--navsim-metric-cache", metavar="DIR", help="a NAVSIM v1.1 metric cache (needs NAVSIM + nuPlan)")
-    b.add_argument("--workers", type=int, default=1, metavar="N", help="local worker processes (default 1: in-process)")
+    b.add_argument(
+        "--workers", type=positive_int, default=1, metavar="N", help="local worker processes (default 1: in-process)"
+    )
     b.add_argument(
         "--ray",
         nargs="?",
@@ -138,7 +141,7 @@ def register(sub) -> None:
     )
     b.add_argument(
         "--shard-size",
-        type=int,
+        type=positive_int,
         default=DEFAULT_SHARD_SIZE,
         metavar="S",
         help=f"scenes per shard (default {DEFAULT_SHARD_SIZE})",
@@ -164,7 +167,9 @@ def register(sub) -> None:
 
     s = cs.add_parser("stats", help="per-metric distributions, share of PDMS < tau, size on disk, bytes per anchor")
     s.add_argument("dir")
-    s.add_argument("--tau", type=float, default=PDMS_TAU, help=f"PDMS threshold (default {PDMS_TAU})")
+    s.add_argument(
+        "--tau", type=finite_float(0.0, 1.0), default=PDMS_TAU, help=f"PDMS threshold in [0, 1] (default {PDMS_TAU})"
+    )
     s.add_argument("--json", action="store_true", help="print JSON instead of the table")
     s.set_defaults(func=_cmd_stats)
 
@@ -179,7 +184,7 @@ def register(sub) -> None:
     i.add_argument("file", metavar="FILE.pkl")
     i.add_argument("--anchors", required=True, metavar="FILE", help="the vocabulary the pickle's arrays index")
     i.add_argument("--out", required=True, metavar="DIR")
-    i.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE, metavar="S")
+    i.add_argument("--shard-size", type=positive_int, default=DEFAULT_SHARD_SIZE, metavar="S")
     i.add_argument(
         "--scorer-version", default="external:gtrs-pickle", help="recorded in the header (default %(default)s)"
     )

@@ -12,8 +12,29 @@ BUILTIN_AGENTS = ("constant_velocity", "human", "pdm_closed")
 AGENT_HELP = f"an agent YAML (agent_configs/*.yaml) or a builtin: {', '.join(BUILTIN_AGENTS)}"
 
 
+def _check_outputs(a) -> None:
+    """--out never inside --scenes or naming an input; an earlier run's files (per agent folder) only with --force."""
+    import os
+
+    from ..common.outputs import check_output_dir
+    from ..evaluation.evaluate import CSV_NAME, FAILURES_NAME, SUMMARY_NAME
+
+    inputs = [a.scenes, a.checkpoint] + [s for s in a.agent if s not in BUILTIN_AGENTS]
+    outs = (
+        [a.out]
+        if len(a.agent) == 1
+        else [
+            os.path.join(a.out, s if s in BUILTIN_AGENTS else os.path.splitext(os.path.basename(s))[0]) for s in a.agent
+        ]
+    )
+    for out in outs:
+        check_output_dir(out, (CSV_NAME, FAILURES_NAME, SUMMARY_NAME), inputs, force=a.force)
+
+
 def _cmd_evaluate(a) -> int:
     from ..evaluation.runs import evaluate_agents
+
+    _check_outputs(a)
 
     def skip(spec, e) -> None:
         print(f"drivedpo evaluate: skipping {spec}: {e}", file=sys.stderr)
@@ -43,4 +64,5 @@ def register(sub) -> None:
     e.add_argument("--split", help="only this split of the manifest (train / val / test)")
     e.add_argument("--fail-on-invalid", action="store_true", help="exit status 1 when any token failed")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--force", action="store_true", help="replace the results of an earlier run in --out")
     e.set_defaults(func=_cmd_evaluate)

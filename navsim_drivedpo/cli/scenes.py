@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from .arg_types import positive_int
 from .exit_codes import OK
 
 
@@ -13,7 +14,7 @@ def _cmd_generate(a) -> int:
 
     t = time.perf_counter()
     fams = [f for x in (a.families or []) for f in x.split(",") if f]
-    generate_suite(a.out, a.n, a.seed, fams or None, progress=not a.quiet)
+    generate_suite(a.out, a.n, a.seed, fams or None, progress=not a.quiet, force=a.force)
     dt = time.perf_counter() - t
     print(format_summary(summarize(a.out)))
     print(f"generated {a.n} scenes into {a.out} in {dt:.1f} s")
@@ -56,10 +57,15 @@ def register(sub) -> None:
     sc = sc.add_subparsers(dest="scenes_command", required=True, metavar="SUBCOMMAND")
     g = sc.add_parser("generate", help="generate a seeded synthetic scenario suite")
     g.add_argument("--out", required=True)
-    g.add_argument("--n", type=int, default=200)
+    g.add_argument("--n", type=positive_int, default=200)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--families", nargs="*", help="subset of families (space or comma separated)")
     g.add_argument("--quiet", action="store_true")
+    g.add_argument(
+        "--force",
+        action="store_true",
+        help="--out holds scene files of another suite: remove them (scene files and manifest only) and regenerate",
+    )
     g.set_defaults(func=_cmd_generate)
     s = sc.add_parser("show", help="summary table of a scene directory")
     s.add_argument("dir")

@@ -15,7 +15,7 @@ import os
 import re
 import zipfile
 from dataclasses import dataclass
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -510,3 +510,41 @@ def list_scene_files(directory: str) -> List[str]:
     for root, _, files in os.walk(directory):
         out.extend(os.path.join(root, f) for f in files if f.endswith(SCENE_SUFFIX))
     return sorted(out)
+
+
+def prepare_scene_dir(directory: str, planned: Sequence[str], force: bool = False) -> int:
+    """Make ``directory`` ready for a suite of the scene files ``planned`` (paths relative to it). Allowed without
+    ``force``: a missing or empty directory, or one whose scene files are all planned ones (an interrupted or
+    repeated run of the same command, or a smaller suite of the same seed: resumed, the manifest rewritten).
+    Scene files of another suite (another seed, families or a larger ``n``), which a later ``cache build
+    --scenes`` would take in, are refused (:class:`OutputRefusedError`) unless ``force``, which removes our own
+    files only (every ``*.scene.npz``, our temporary ``.npz`` files, ``manifest.json``) and nothing else.
+    Returns the number of files removed."""
+    from ..common.atomic import TMP_PREFIX
+    from ..common.errors import OutputRefusedError
+
+    if not os.path.isdir(directory):
+        if os.path.lexists(directory):
+            raise OutputRefusedError(directory, "--out exists and is not a directory")
+        return 0
+    keep = {os.path.normpath(p) for p in planned}
+    stale = [p for p in list_scene_files(directory) if os.path.normpath(os.path.relpath(p, directory)) not in keep]
+    if not stale:
+        return 0
+    if not force:
+        raise OutputRefusedError(
+            directory,
+            f"holds {len(stale)} scene files of another suite (e.g. {os.path.relpath(stale[0], directory)}); "
+            "pass --force to remove its scene files and regenerate",
+        )
+    removed = 0
+    for root, _, files in os.walk(directory):
+        for f in files:
+            if (
+                f.endswith(SCENE_SUFFIX)
+                or (f.startswith(TMP_PREFIX) and f.endswith(".npz"))
+                or (f == MANIFEST_NAME and root == directory)
+            ):
+                os.unlink(os.path.join(root, f))
+                removed += 1
+    return removed

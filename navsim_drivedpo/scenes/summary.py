@@ -13,7 +13,12 @@ from .io import MANIFEST_NAME, list_scene_files, load_scene
 def summarize(directory: str) -> List[Dict]:
     """Rows (family, split, count, mean objects, mean MB) from the manifest, or by reading every file."""
     rows: Dict = defaultdict(lambda: {"count": 0, "bytes": 0, "objects": 0})
+    if not os.path.isdir(directory):
+        why = "no such directory" if not os.path.lexists(directory) else "not a directory"
+        raise ValueError(f"{directory}: {why} (expected a scene directory: manifest.json and/or *.scene.npz)")
     mpath = os.path.join(directory, MANIFEST_NAME)
+    if not os.path.exists(mpath) and not list_scene_files(directory):
+        raise ValueError(f"{directory}: no scene files (*.scene.npz) and no {MANIFEST_NAME}")
     if os.path.exists(mpath):
         with open(mpath) as fh:
             entries = json.load(fh)["scenes"]

@@ -286,24 +286,38 @@ def human_scores_safe(metric: MetricScene) -> bool:
 
 
 def generate_suite(
-    out_dir: str, n: int, seed: int = 0, families: Optional[Sequence[str]] = None, progress: bool = True
+    out_dir: str,
+    n: int,
+    seed: int = 0,
+    families: Optional[Sequence[str]] = None,
+    progress: bool = True,
+    force: bool = False,
 ) -> List[Dict]:
     """Write ``n`` scenes (families round-robin) under ``out_dir/<split>/`` and ``out_dir/manifest.json``.
 
-    Resumable: scenes whose file exists are not regenerated (their content is determined by the seed)."""
+    Resumable: scenes whose file exists are not regenerated (their content is determined by the seed). A folder
+    holding scene files of another suite is refused unless ``force``, which removes its scene files first
+    (``scenes.io.prepare_scene_dir``)."""
     from tqdm import tqdm
 
+    from ..scenes.io import prepare_scene_dir
+
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"--n: the number of scenes must be a positive integer, got {n!r}")
     fams = list(families) if families else list(FAMILIES)
     for f in fams:
         if f not in FAMILIES:
             raise ValueError(f"--families: unknown family '{f}' (known: {', '.join(FAMILIES)})")
-    os.makedirs(out_dir, exist_ok=True)
-    entries = []
-    for i in tqdm(range(n), desc="scenes", unit="scene", disable=not progress):
+    plan = []
+    for i in range(n):
         fam = fams[i % len(fams)]
         split = split_of(seed, i // len(fams))
         token = scene_token(seed, i, fam)
-        rel = os.path.join(split, token + SCENE_SUFFIX)
+        plan.append((i, fam, split, token, os.path.join(split, token + SCENE_SUFFIX)))
+    prepare_scene_dir(out_dir, [p[-1] for p in plan], force=force)
+    os.makedirs(out_dir, exist_ok=True)
+    entries = []
+    for i, fam, split, token, rel in tqdm(plan, desc="scenes", unit="scene", disable=not progress):
         path = os.path.join(out_dir, rel)
         if not os.path.exists(path):
             save_scene(path, generate_scene(fam, seed, i))
