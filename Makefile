@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip >/dev/null
 	$(PY) -m pip install "torch==2.13.0"
-	$(PY) -m pip install -e ".[test,viz]"
+	$(PY) -m pip install -e ".[test,viz,fast]"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -60,7 +60,7 @@ def box_contacts(
     at step t + step_offset. ego_quads (P, T, 4, 2) global ring corners FL, RL, RR, FR, translated by
     ``shift`` (P, T, 2) when given (TTC projection); ego_centers (P, T, 2) already translated; mask (P, T)
     optional eligibility. Returns (p, t, o) index arrays of contacts (only the first t of every (p, o) when
-    ``first_only``)."""
+    ``first_only``). The compiled path (backend "numba") is :func:`compiled_contacts`."""
     objs = ctx.objects
     P, T = ego_centers.shape[:2]
     O = len(objs.tokens)
@@ -136,6 +136,52 @@ def box_contacts(
     return p, t, o
 
 
+def compiled_contacts(ctx, coords, cos, sin, step_offset, dxy=None, speed=None):
+    """:func:`box_contacts` (``first_only``) with the compiled broad phase (:func:`.kernels.contact_pairs`):
+    ego boxes ``coords`` (P, T, 5, 2), their centres translated by ``dxy * step_offset * 0.1`` when ``dxy``
+    ((P, T) x and y velocities) is given (TTC), pairs eligible where ``speed >= TTC_SPEED`` when ``speed`` is
+    given. Margins within AMBIGUOUS of zero are decided by GEOS, as in the numpy path."""
+    from .kernels import HIT, contact_pairs
+
+    objs = ctx.objects
+    P = coords.shape[0]
+    if len(objs.tokens) == 0:
+        return (np.zeros(0, int),) * 3
+    dt = float(step_offset) * 0.1
+    shifted = dxy is not None
+    dummy = np.zeros((1, 1))
+    ego = (
+        coords,
+        dxy[0] if shifted else dummy,
+        dxy[1] if shifted else dummy,
+        dt,
+        shifted,
+        cos,
+        sin,
+        speed if speed is not None else dummy,
+        TTC_SPEED,
+        speed is not None,
+    )
+    obj = (objs.centers, objs.present, objs.cos, objs.sin, objs.half_length, objs.half_width)
+    p, t, o, kind = contact_pairs(ego, obj, objs.radius, int(step_offset), EGO_RADIUS, AMBIGUOUS)
+    hit = kind == HIT
+    amb = ~hit
+    if amb.any():
+        st = t[amb] + step_offset
+        quads = coords[p[amb], t[amb], :4]
+        if shifted:
+            shift = np.stack([dxy[0][p[amb], t[amb]] * dt, dxy[1][p[amb], t[amb]] * dt], axis=-1)
+            quads = quads + shift[:, None, :]
+        hit[amb] = shapely.intersects(_ring(quads), shapely.polygons(objs.corners[o[amb], st]))
+    p, t, o = p[hit], t[hit], o[hit]
+    if len(p):  # (o, p, t) order: keep the first t of each (o, p)
+        key = o.astype(np.int64) * P + p
+        keep = np.ones(len(key), dtype=bool)
+        keep[1:] = key[1:] != key[:-1]
+        p, t, o = p[keep], t[keep], o[keep]
+    return p, t, o
+
+
 def _relative_angle(rear: np.ndarray, centroid: np.ndarray) -> np.ndarray:
     """nuPlan get_agent_relative_angle: arccos(heading . unit(c - p)); NaN when undefined."""
     dx = centroid[:, 0] - rear[:, 0]
@@ -159,10 +205,8 @@ def _first_events(P: int, O: int, cand: np.ndarray, obj: np.ndarray, order: np.n
     return cand[sel], obj[sel], order[sel]
 
 
-def no_at_fault_collisions(
-    ctx: ScoringContext, states: np.ndarray, coords: np.ndarray, multiple: np.ndarray, non_drivable: np.ndarray
-) -> np.ndarray:
-    """(P,) NC in {0, 0.5, 1}."""
+def no_at_fault_collisions(ctx: ScoringContext, states, coords, multiple, non_drivable, backend="numpy") -> np.ndarray:
+    """(P,) NC in {0, 0.5, 1}. states (P, T, 11), coords (P, T, 5, 2), multiple / non_drivable (P, T) bool."""
     P, T = states.shape[:2]
     objs = ctx.objects
     O = len(objs.tokens)
@@ -170,7 +214,10 @@ def no_at_fault_collisions(
     if O == 0:
         return nc
     cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
-    c, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
+    if backend == "numba":
+        c, t, o = compiled_contacts(ctx, coords, cos, sin, 0)
+    else:
+        c, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
     c, o, t = _first_events(P, O, c, o, t)
     if len(c) == 0:
         return nc
@@ -193,10 +240,8 @@ def no_at_fault_collisions(
     return nc
 
 
-def time_to_collision(
-    ctx: ScoringContext, states: np.ndarray, coords: np.ndarray, multiple: np.ndarray, non_drivable: np.ndarray
-) -> np.ndarray:
-    """(P,) TTC in {0, 1}."""
+def time_to_collision(ctx: ScoringContext, states, coords, multiple, non_drivable, backend="numpy") -> np.ndarray:
+    """(P,) TTC in {0, 1}; the arguments as :func:`no_at_fault_collisions`."""
     P, T = states.shape[:2]
     objs = ctx.objects
     O = len(objs.tokens)
@@ -205,16 +250,20 @@ def time_to_collision(
         return ttc
     speeds = np.hypot(states[..., 3], states[..., 4])
     cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
-    dxy = np.stack([cos * speeds, sin * speeds], axis=-1)  # (P, T, 2)
-    moving = speeds >= TTC_SPEED
+    if backend == "numba":
+        dxy = (cos * speeds, sin * speeds)
+    else:
+        dxy = np.stack([cos * speeds, sin * speeds], axis=-1)  # (P, T, 2)
+        moving = speeds >= TTC_SPEED
     n_off = len(TTC_OFFSETS)
     cs, os_, ords = [], [], []
     for si, s in enumerate(TTC_OFFSETS):
-        dt = float(s) * 0.1
-        shift = dxy * dt
-        p, t, o = box_contacts(
-            ctx, coords[:, :, :4], coords[:, :, 4] + shift, cos, sin, s, moving, shift, first_only=True
-        )
+        if backend == "numba":
+            p, t, o = compiled_contacts(ctx, coords, cos, sin, s, dxy, speeds)
+        else:
+            dt = float(s) * 0.1
+            shift = dxy * dt
+            p, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4] + shift, cos, sin, s, moving, shift, True)
         cs.append(p)
         os_.append(o)
         ords.append(t * n_off + si)

@@ -2,16 +2,20 @@
 
 NAVSIM calls scipy's ``savgol_filter`` (mode "interp") with windows 41, 8 and 5, rounding to 8 decimals after
 each stage and strict bounds. Every such filter is linear, so each is applied here as a precomputed
-(T x T) matrix obtained by filtering unit vectors with scipy itself; results agree with direct filtering to
-~1e-15, which the 8-decimal rounding absorbs. Vectorized over candidates.
+(T x T) matrix: the matrix scipy's filter applies to unit vectors, built here with numpy alone (importing
+``scipy.signal`` costs seconds of start-up) by the same steps: least-squares window coefficients (LAPACK
+gelsd, as ``savgol_coeffs``), the zero-padded convolution with scipy.ndimage's (anti)symmetric-weight
+treatment of odd windows, and ``np.polyfit`` / ``np.polyval`` edge fits. The matrices are bit-identical to
+scipy's (tests/scoring/test_comfort_savgol.py); results agree with direct filtering to ~1e-15, which the
+8-decimal rounding absorbs. Vectorized over candidates.
 """
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 LON_ACC = (-4.05, 2.40)
 LAT_ACC = 4.89
@@ -21,11 +25,70 @@ YAW_ACC = 1.93
 YAW_RATE = 0.95
 
 
+def savgol_window_coefficients(window: int, polyorder: int, deriv: int, delta: float) -> np.ndarray:
+    """Convolution coefficients of a centred window (``scipy.signal.savgol_coeffs`` with use="conv")."""
+    if deriv > polyorder:
+        return np.zeros(window)
+    half, rem = divmod(window, 2)
+    pos = half - 0.5 if rem == 0 else half
+    x = np.arange(-pos, window - pos, dtype=np.float64)[::-1]
+    A = x ** np.arange(polyorder + 1, dtype=np.float64).reshape(-1, 1)
+    y = np.zeros(polyorder + 1)
+    y[deriv] = float(math.factorial(deriv)) / (delta**deriv)
+    return np.linalg.lstsq(A, y, rcond=None)[0]
+
+
+def _ndimage_weights(c: np.ndarray) -> np.ndarray:
+    """The convolution weights as scipy.ndimage applies them: an odd filter whose halves agree within machine
+    epsilon (symmetric, or antisymmetric) uses its first half's weights on both sides."""
+    w = len(c)
+    if w % 2 == 0:
+        return c
+    wc = c[::-1].copy()  # correlation weights
+    h = w // 2
+    eps = np.finfo(np.float64).eps
+    for sign in (1.0, -1.0):
+        if all(abs(wc[h + i] - sign * wc[h - i]) <= eps for i in range(1, h + 1)):
+            for i in range(1, h + 1):
+                wc[h + i] = sign * wc[h - i]
+            break
+    return wc[::-1]
+
+
+def _polyder(p: np.ndarray, m: int) -> np.ndarray:
+    """m-th derivative of polynomial coefficient columns p (highest power first), multiplying by the falling
+    factors one at a time."""
+    n = len(p)
+    if m == 0:
+        return p
+    if n <= m:
+        return np.zeros_like(p[:1])
+    dp = p[:-m].copy()
+    for k in range(m):
+        dp *= np.arange(n - k - 1, m - k - 1, -1).reshape((n - m,) + (1,) * (p.ndim - 1))
+    return dp
+
+
 @lru_cache(maxsize=32)
 def _filter_matrix(n: int, window: int, polyorder: int, deriv: int, delta: float) -> np.ndarray:
-    """M such that x @ M.T == savgol_filter(x, window, polyorder, deriv, delta, mode='interp')."""
+    """F such that x @ F == savgol_filter(x, min(window, n), polyorder, deriv, delta, mode='interp') along the
+    last axis: row r is the filtered unit vector e_r."""
+    window = min(window, n)
+    c = _ndimage_weights(savgol_window_coefficients(window, polyorder, deriv, delta))
+    half = window // 2
+    F = np.zeros((n, n))
+    j = np.arange(n)
+    for r in range(n):  # zero-padded convolution of e_r: output j takes c[j + half - r]
+        k = j + half - r
+        ok = (k >= 0) & (k < window)
+        F[r, ok] = c[k[ok]]
     eye = np.eye(n)
-    return savgol_filter(eye, window_length=min(window, n), polyorder=polyorder, deriv=deriv, delta=delta, axis=-1)
+    for w0, w1, i0, i1 in ((0, window, 0, half), (n - window, n, n - half, n)):  # polynomial fits at the edges
+        edge = eye[:, w0:w1].swapaxes(-1, 0).reshape(w1 - w0, -1)
+        poly = _polyder(np.polyfit(np.arange(0, w1 - w0), edge, polyorder), deriv)
+        at = np.arange(i0 - w0, i1 - w0)
+        F[:, i0:i1] = (np.polyval(poly, at.reshape(-1, 1)) / (delta**deriv)).T
+    return F
 
 
 def _sg(x: np.ndarray, window: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:

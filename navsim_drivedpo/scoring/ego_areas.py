@@ -39,17 +39,25 @@ def _popcount(x: np.ndarray) -> np.ndarray:
     return _BYTE_BITS[b].sum(axis=-1)
 
 
-def ego_areas(ctx: ScoringContext, coords: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """coords (P, T, 5, 2) -> (multiple_lanes, non_drivable, oncoming), each (P, T) bool."""
+def ego_areas(
+    ctx: ScoringContext, coords: np.ndarray, backend: str = "numpy"
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """coords (P, T, 5, 2) -> (multiple_lanes, non_drivable, oncoming), each (P, T) bool. ``backend`` "numba":
+    compiled raster look-up and bit tests (:mod:`.kernels`), the same answers."""
     P, T = coords.shape[:2]
     pts = coords.reshape(-1, 2)
     if len(pts) < DIRECT_BELOW and ctx._raster is None:  # a few proposals: the raster would not pay off
         member = direct_membership(ctx.polygons, pts[:, 0], pts[:, 1])
     else:
-        member = ctx.map_raster().membership(pts[:, 0], pts[:, 1])
+        x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+        member = ctx.map_raster().membership(x, y, backend=backend)
     W = member.shape[1]
     member = member.reshape(P, T, 5, W)
     drivable, lanes, route = _mask(ctx.drivable_idx, W), _mask(ctx.lane_idx, W), _mask(ctx.route_lane_idx, W)
+    if backend == "numba":
+        from .kernels import area_flags
+
+        return area_flags(member, drivable, lanes, route)
     corners = member[:, :, :4]
     covered = (corners & drivable).any(axis=-1)  # (P, T, 4)
     non_drivable = covered.sum(axis=-1) < 4

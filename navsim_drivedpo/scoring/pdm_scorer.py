@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 
 from ..scenes.metric_scene import MetricScene
+from ..simulation.backend import resolve_backend
 from ..simulation.pdm_simulator import simulate
 from ..simulation.trajectory_interpolation import candidates_to_global_states
 from .collisions import no_at_fault_collisions, time_to_collision
@@ -85,8 +86,18 @@ def _ddc(coords: np.ndarray, oncoming: np.ndarray) -> np.ndarray:
     return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
 
 
-def _progress(ctx: ScoringContext, coords: np.ndarray) -> np.ndarray:
+def _progress(ctx: ScoringContext, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
     first = coords[:, 0, 4]
+    if backend == "numba":
+        from .kernels import locate_points
+
+        line = ctx.centerline_xy
+        end = locate_points(line, np.ascontiguousarray(coords[:, -1, 4, 0]), np.ascontiguousarray(coords[:, -1, 4, 1]))
+        if np.all(first == first[0]):
+            start = locate_points(line, first[:1, 0].copy(), first[:1, 1].copy())
+        else:
+            start = locate_points(line, np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1]))
+        return np.clip(end - start, 0.0, None)
     if np.all(first == first[0]):  # every proposal starts from the same simulated state
         start = np.full(len(coords), shapely.line_locate_point(ctx.centerline, shapely.Point(first[0])))
     else:
@@ -95,16 +106,25 @@ def _progress(ctx: ScoringContext, coords: np.ndarray) -> np.ndarray:
     return np.clip(end - start, 0.0, None)
 
 
-def score_proposals(ctx: ScoringContext, global_poses: np.ndarray, keep_states: bool = False) -> ProposalMetrics:
-    """Simulate and score proposals given as (P, 41, 3) global reference poses."""
-    states = simulate(global_poses, ctx.start_state)
-    coords = ego_coords(states)
-    multiple, non_drivable, oncoming = ego_areas(ctx, coords)
-    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable)
+def score_proposals(
+    ctx: ScoringContext, global_poses: np.ndarray, keep_states: bool = False, backend: Optional[str] = None
+) -> ProposalMetrics:
+    """Simulate and score proposals given as (P, 41, 3) global reference poses. ``backend``: "numpy" (the
+    reference) or "numba" (compiled hot loops, the same results); default from :func:`resolve_backend`."""
+    backend = resolve_backend(backend)
+    states = simulate(global_poses, ctx.start_state, backend)
+    if backend == "numba":
+        from .kernels import ego_coords as ego_coords_compiled
+
+        coords = ego_coords_compiled(states)
+    else:
+        coords = ego_coords(states)
+    multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
+    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend)
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     ddc = _ddc(coords, oncoming)
-    progress = _progress(ctx, coords)
-    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable)
+    progress = _progress(ctx, coords, backend)
+    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend)
     c = comfort(states)
     return ProposalMetrics(nc, dac, ddc, ttc, c, progress, states if keep_states else None)
 
@@ -153,23 +173,26 @@ def score_candidates(
     interval_s: float,
     return_states: bool = False,
     context: Optional[ScoringContext] = None,
+    backend: Optional[str] = None,
 ) -> PDMScores:
     """Score (N, T, 3) ego-frame candidates (x, y, heading of the rear axle, first pose at ``interval_s``).
 
     Returns per-candidate arrays equal to NAVSIM v1.1 ``pdm_score`` of each candidate submitted alone
-    (Trajectory with TrajectorySampling(num_poses=T, interval_length=interval_s)).
+    (Trajectory with TrajectorySampling(num_poses=T, interval_length=interval_s)). ``backend``: "numpy" or
+    "numba" (default: numba when installed; $DRIVEDPO_BACKEND overrides), the same results either way.
     """
     arr = validate_candidates(candidates, interval_s)
+    backend = resolve_backend(backend)
     t0 = time.perf_counter()
     ctx = context if context is not None else ScoringContext.build(scene)
-    ref = score_proposals(ctx, ctx.reference_poses[None])
+    ref = score_proposals(ctx, ctx.reference_poses[None], backend=backend)
     raw_ref, mult_ref = float(ref.progress_raw[0]), float(ref.nc[0] * ref.dac[0])
     parts = []
     for lo in range(0, len(arr), MAX_CHUNK):
         poses = candidates_to_global_states(
             arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us)
         )
-        parts.append(score_proposals(ctx, poses, keep_states=return_states))
+        parts.append(score_proposals(ctx, poses, keep_states=return_states, backend=backend))
     cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("nc", "dac", "ddc", "ttc", "c", "progress_raw")}
     ep = normalise_progress(cat["progress_raw"], cat["nc"] * cat["dac"], raw_ref, mult_ref)
     score = aggregate(cat["nc"], cat["dac"], ep, cat["ttc"], cat["c"], cat["ddc"])

@@ -120,12 +120,14 @@ class MapRaster:
             out.append(cx[ok] * self.ny + cy[ok])
         return np.unique(np.concatenate(out))
 
-    def membership(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def membership(self, x: np.ndarray, y: np.ndarray, backend: str = "numpy") -> np.ndarray:
         """(M,) points -> (M, W) uint64 bitmasks: bit p of word p // 64 set iff polygon p strictly contains the
-        point."""
+        point. ``backend`` "numba": the raster look-up is compiled (:func:`.kernels.raster_lookup`)."""
         M = len(x)
         if self.P == 0 or M == 0:
             return np.zeros((M, self.W), dtype=np.uint64)
+        if backend == "numba":
+            return self._membership_compiled(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
         if getattr(self, "_ex_cnt", None) is None:
             self._ex_cnt = np.diff(self.ex_ptr).astype(np.int32)
         ix = np.floor((x - self.x0) / self.cell).astype(np.int64)
@@ -166,6 +168,32 @@ class MapRaster:
                 out[sel[hit], w] |= val
         if r is not None:
             rest = np.setdiff1d(np.arange(M), r, assume_unique=True)
+            for p in range(self.P):
+                hit = shapely.contains_xy(self.polygons[p], x[rest], y[rest])
+                out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
+        return out
+
+    def _membership_compiled(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        from .kernels import raster_lookup
+
+        out, ptr, pts, rest = raster_lookup(
+            x,
+            y,
+            float(self.x0),
+            float(self.y0),
+            float(self.cell),
+            self.nx,
+            self.ny,
+            self.inside,
+            self.ex_ptr,
+            self.ex_poly,
+            self.P,
+        )
+        for p in np.flatnonzero(np.diff(ptr)):
+            sel = pts[ptr[p] : ptr[p + 1]]
+            hit = shapely.contains_xy(self.polygons[p], x[sel], y[sel])
+            out[sel[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
+        if len(rest):
             for p in range(self.P):
                 hit = shapely.contains_xy(self.polygons[p], x[rest], y[rest])
                 out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)

@@ -65,6 +65,15 @@ class ScoringContext:
         cents = shapely.get_coordinates(shapely.centroid(polys))
         return polys[inv], cents[inv]
 
+    @property
+    def centerline_xy(self) -> np.ndarray:
+        """(K, 2) float64 vertices of the centreline LineString (the compiled progress kernel's input)."""
+        xy = getattr(self, "_centerline_xy", None)
+        if xy is None:
+            xy = np.ascontiguousarray(shapely.get_coordinates(self.centerline), dtype=np.float64)
+            self._centerline_xy = xy
+        return xy
+
     def map_raster(self):
         """MapRaster over ego centre +- RASTER_HALF_SIZE m (built on first use, cached). Points outside
         it (candidates that go further) are tested directly, so the raster only affects speed."""

@@ -55,8 +55,9 @@ def _profile(initial: np.ndarray, derivatives: np.ndarray) -> np.ndarray:
     return initial[:, None] + np.pad(cs, [(0, 0), (1, 0)])
 
 
-def fit_profiles(poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """(P, 41, 3) reference poses -> velocity (P, 40) and curvature (P, 40) profiles."""
+def fit_profiles(poses: np.ndarray, backend: str = "numpy") -> Tuple[np.ndarray, np.ndarray]:
+    """(P, 41, 3) reference poses -> velocity (P, 40) and curvature (P, 40) profiles. ``backend`` "numba" runs
+    the curvature smoother compiled (:func:`.kernels.curvature_rts`); the matrix products are numpy's either way."""
     dxy = np.diff(poses[..., :2], axis=1)  # (P, 40, 2)
     dh = wrap(np.diff(poses[..., 2], axis=1))  # (P, 40)
     h = poses[:, :-1, 2]
@@ -67,7 +68,12 @@ def fit_profiles(poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     aty = proj @ c  # (P, 40): A^T y
     z = aty @ _velocity_fit_operator(m).T
     v = _profile(z[:, 0], z[:, 1:])  # (P, 40)
-    kappa = _curvature_rts(v, dh)
+    if backend == "numba":
+        from .kernels import curvature_rts
+
+        kappa = curvature_rts(np.ascontiguousarray(v), np.ascontiguousarray(dh))
+    else:
+        kappa = _curvature_rts(v, dh)
     return v, kappa
 
 

@@ -6,10 +6,13 @@ steering angle, steering rate, angular velocity, angular acceleration.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 
+from .backend import resolve_backend
 from .kinematic_bicycle import propagate
-from .lqr_tracker import BatchLQRTracker
+from .lqr_tracker import BatchLQRTracker, fit_profiles
 
 STATE_SIZE = 11
 
@@ -23,8 +26,17 @@ def initial_state_array(rear_axle: np.ndarray, velocity: np.ndarray, acceleratio
     return s
 
 
-def simulate(reference_poses: np.ndarray, start_state: np.ndarray) -> np.ndarray:
-    """(P, 41, 3) global reference poses, (11,) start state -> (P, 41, 11) simulated states."""
+def simulate(reference_poses: np.ndarray, start_state: np.ndarray, backend: Optional[str] = None) -> np.ndarray:
+    """(P, 41, 3) global reference poses, (11,) start state -> (P, 41, 11) simulated states. ``backend``: see
+    :func:`.backend.resolve_backend` (numba: one fused compiled loop over proposals and steps)."""
+    if resolve_backend(backend) == "numba":
+        from .kernels import simulate_loop
+
+        poses = np.ascontiguousarray(reference_poses, dtype=np.float64)
+        v_prof, k_prof = fit_profiles(poses, "numba")
+        h = poses[..., 2]
+        start = np.ascontiguousarray(start_state, dtype=np.float64)
+        return simulate_loop(poses, np.sin(h), np.cos(h), np.ascontiguousarray(v_prof), k_prof, start)
     P, T, _ = reference_poses.shape
     tracker = BatchLQRTracker(reference_poses)
     out = np.empty((P, T, STATE_SIZE))

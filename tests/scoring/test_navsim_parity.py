@@ -1,7 +1,8 @@
 """Our scorer against golden fixtures produced by the real NAVSIM v1.1 ``pdm_score`` (tools/navsim_parity).
 
 Discrete metrics must be equal on every candidate; EP and PDMS within 1e-6; raw progress and the
-simulated states (where stored) match too.
+simulated states (where stored) match too. Every fixture is checked with both backends (numpy, and the
+compiled numba kernels when numba is installed).
 """
 
 import glob
@@ -21,6 +22,13 @@ VOCAB = sorted(glob.glob(os.path.join(FIX, "navsim", "vocab8192", "*.npz")))
 DISCRETE = ("nc", "dac", "ddc", "ttc", "c")
 
 
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request):
+    if request.param == "numba":
+        pytest.importorskip("numba")
+    return request.param
+
+
 def _compare(res, fx, label):
     for k in DISCRETE:
         got, want = getattr(res, k), fx[k]
@@ -36,11 +44,13 @@ def _compare(res, fx, label):
 
 
 @pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
-def test_edge_case_scene_matches_navsim(path):
+def test_edge_case_scene_matches_navsim(path, backend):
     fx = np.load(path)
     name = os.path.basename(path)[:-4]
     scene = load_scene_json(os.path.join(FIX, "scenes_json", name + ".json"))
-    res = score_candidates(scene, fx["candidates"], float(fx["interval"]), return_states="states" in fx.files)
+    res = score_candidates(
+        scene, fx["candidates"], float(fx["interval"]), return_states="states" in fx.files, backend=backend
+    )
     _compare(res, fx, name)
     for k in ("nc", "dac", "progress_raw"):
         if f"ref_{k}" in fx.files:
@@ -57,7 +67,7 @@ def test_edge_fixtures_are_present():
 
 
 @pytest.mark.parametrize("path", VOCAB, ids=[os.path.basename(p)[:-4] for p in VOCAB])
-def test_full_vocabulary_matches_navsim(path, vocab_8192_path):
+def test_full_vocabulary_matches_navsim(path, vocab_8192_path, backend):
     fx = np.load(path)
     vocab = np.load(vocab_8192_path)
     if "vocab_sha256" in fx.files:  # the fixture was made with exactly this vocabulary file
@@ -66,7 +76,7 @@ def test_full_vocabulary_matches_navsim(path, vocab_8192_path):
         assert str(fx["vocab_sha256"]) in (file_sha, hashlib.sha256(np.ascontiguousarray(vocab).tobytes()).hexdigest())
     name = os.path.basename(path)[:-4]
     scene = load_scene_json(os.path.join(FIX, "scenes_json", name + ".json"))
-    res = score_candidates(scene, vocab, 0.1)
+    res = score_candidates(scene, vocab, 0.1, backend=backend)
     decoded = {k: fx[k] for k in fx.files}
     for k in ("nc", "ddc"):
         if decoded[k].dtype == np.uint8:

@@ -1,0 +1,160 @@
+"""numba kernels of the PDM simulation (backend ``"numba"``, :mod:`.backend`): the curvature smoother of the
+LQR tracker's profile fit and the fused 40-step loop (LQR command + kinematic bicycle) per proposal.
+
+Each kernel repeats the numpy path's operations in the same order (no fast-math, no contraction), so the
+results are the numpy path's except where a libm function differs from numpy's own SIMD implementation
+(``tan`` and ``atan2`` on AVX-512 builds of numpy: at most an ulp, the same spread as numpy across CPUs).
+The profile fit's matrix products stay in numpy (BLAS). Compiled on first use and cached on disk
+(``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..common.vehicle import PACIFICA_WHEEL_BASE
+from .kinematic_bicycle import ACCEL_TAU, DT_MODEL, MAX_STEERING, STEERING_TAU
+from .lqr_tracker import (
+    CURVATURE_RATE_PENALTY,
+    DT,
+    HORIZON,
+    INITIAL_CURVATURE_PENALTY,
+    Q_LAT,
+    Q_LON,
+    R_LAT,
+    R_LON,
+    STOPPING_GAIN,
+    STOPPING_VELOCITY,
+)
+
+_Q0, _Q1, _Q2 = Q_LAT
+_TWO_PI = 2 * np.pi
+_PI = np.pi
+
+
+@njit(cache=True, nogil=True)
+def curvature_rts(v: np.ndarray, dh: np.ndarray) -> np.ndarray:
+    """:func:`.lqr_tracker._curvature_rts` per proposal: forward filter, backward smoother."""
+    P, m = v.shape
+    q_inc = DT * DT / CURVATURE_RATE_PENALTY
+    out = np.empty((P, m))
+    mf = np.empty(m)
+    vf = np.empty(m)
+    for p in range(P):
+        mean = 0.0
+        var = 1.0 / INITIAL_CURVATURE_PENALTY
+        for i in range(m):
+            if i:
+                var = var + q_inc
+            h = v[p, i] * DT
+            var = var / (h * h * var + 1.0)
+            mean = mean + (var * h) * (dh[p, i] - h * mean)
+            mf[i] = mean
+            vf[i] = var
+        out[p, m - 1] = mf[m - 1]
+        for i in range(m - 2, -1, -1):
+            g = vf[i] / (vf[i] + q_inc)
+            out[p, i] = mf[i] + g * (out[p, i + 1] - mf[i])
+    return out
+
+
+@njit(inline="always")
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(cache=True, nogil=True)
+def simulate_loop(
+    poses: np.ndarray, ref_sin: np.ndarray, ref_cos: np.ndarray, v_prof: np.ndarray, k_prof: np.ndarray, start
+) -> np.ndarray:
+    """(P, 41, 3) reference poses, their heading sines/cosines (P, 41), profiles (P, 40) and the (11,) start
+    state -> (P, 41, 11) states: :meth:`.lqr_tracker.BatchLQRTracker.command` then
+    :func:`.kinematic_bicycle.propagate` for t = 1..40, one proposal at a time."""
+    P, T = poses.shape[0], poses.shape[1]
+    n_prof = v_prof.shape[1]
+    out = np.empty((P, T, 11))
+    curv = np.empty(HORIZON)
+    b_lon = HORIZON * DT
+    inverse = -1 / (b_lon * Q_LON * b_lon + R_LON)
+    dt = DT_MODEL
+    ka = dt / (dt + ACCEL_TAU)
+    ks = dt / (dt + STEERING_TAU)
+    for p in range(P):
+        for c in range(11):
+            out[p, 0, c] = start[c]
+        tan_steer = math.tan(start[7])  # tan of the current steering angle, carried from the previous step
+        for t in range(1, T):
+            k = t - 1
+            x, y, h, v = out[p, k, 0], out[p, k, 1], out[p, k, 2], out[p, k, 3]
+            a, steer, omega = out[p, k, 5], out[p, k, 7], out[p, k, 9]
+            # --- LQR command (BatchLQRTracker.command)
+            ridx = min(k + HORIZON, n_prof - 1)
+            v_ref = v_prof[p, ridx]
+            if (v_ref <= STOPPING_VELOCITY) and (v <= STOPPING_VELOCITY):
+                accel = -STOPPING_GAIN * (v - v_ref)
+                rate = 0.0
+            else:
+                ex = x - poses[p, k, 0]
+                ey = y - poses[p, k, 1]
+                e_lat = -ex * ref_sin[p, k] + ey * ref_cos[p, k]
+                e_head = _wrap(h - poses[p, k, 2])
+                length = ridx - k
+                for j in range(HORIZON):
+                    curv[j] = k_prof[p, k + j] if j < length else k_prof[p, ridx]
+                accel = inverse * b_lon * Q_LON * (1.0 * v + 0.0 - v_ref)
+                # lateral (BatchLQRTracker._lateral)
+                pp = 0.0
+                q = 0.0
+                r = 0.0
+                b0 = 0.0
+                b1 = 0.0
+                b2 = 0.0
+                g0 = 0.0
+                g1 = 0.0
+                step = accel * DT
+                acc = 0.0
+                for j in range(HORIZON):
+                    uj = v + acc
+                    acc = acc + step
+                    aj = uj * DT
+                    bb = uj * DT / PACIFICA_WHEEL_BASE
+                    gamma = -uj * curv[j] * DT
+                    q = q + aj * r
+                    pp = pp + aj
+                    r = r + bb
+                    b0 = b0 + aj * b1
+                    b1 = b1 + bb * b2
+                    b2 = b2 + DT
+                    g0 = g0 + aj * g1
+                    g1 = g1 + gamma
+                x0 = ((e_lat + pp * e_head) + q * steer) + g0
+                x1 = _wrap((e_head + r * steer) + g1)
+                x2 = _wrap(steer + 0.0)
+                bq0, bq1, bq2 = b0 * _Q0, b1 * _Q1, b2 * _Q2
+                inv = -1 / (((bq0 * b0 + bq1 * b1) + bq2 * b2) + R_LAT)
+                tail = (bq0 * x0 + bq1 * x1) + bq2 * x2
+                rate = inv * tail
+            # --- kinematic bicycle (kinematic_bicycle.propagate)
+            a_new = ka * (accel - a) + a
+            ideal_steer = dt * rate + steer
+            steer_f = ks * (ideal_steer - steer) + steer
+            steer_rate = (steer_f - steer) / dt
+            out[p, t, 0] = x + (v * math.cos(h)) * dt
+            out[p, t, 1] = y + (v * math.sin(h)) * dt
+            out[p, t, 2] = (h + (v * tan_steer / PACIFICA_WHEEL_BASE) * dt + _PI) % _TWO_PI - _PI
+            v_new = v + a_new * dt
+            out[p, t, 3] = v_new
+            out[p, t, 4] = 0.0
+            s_new = min(max(steer + steer_rate * dt, -MAX_STEERING), MAX_STEERING)
+            out[p, t, 7] = s_new
+            tan_steer = math.tan(s_new)
+            w_new = v_new * tan_steer / PACIFICA_WHEEL_BASE
+            out[p, t, 9] = w_new
+            out[p, t, 5] = a_new
+            out[p, t, 6] = 0.0
+            out[p, t, 10] = (w_new - omega) / dt
+            out[p, t, 8] = steer_rate
+    return out

@@ -1,0 +1,163 @@
+"""The compiled backend (numba kernels) against the numpy reference path, on every JSON fixture scene, on
+synthetic scenes and on random anchor sets: simulated states within 1e-9, every discrete metric equal, EP,
+PDMS and raw progress within 1e-9; and the kernels one by one on adversarial inputs (points on polygon
+boundaries and polyline vertices, touching boxes)."""
+
+import glob
+import os
+
+import numpy as np
+import pytest
+import shapely
+
+pytest.importorskip("numba")
+
+from navsim_drivedpo.scenes.scene_json import load_scene_json  # noqa: E402
+from navsim_drivedpo.scoring import score_candidates  # noqa: E402
+from navsim_drivedpo.scoring.scene_context import ScoringContext  # noqa: E402
+from navsim_drivedpo.simulation.pdm_simulator import simulate  # noqa: E402
+from navsim_drivedpo.simulation.trajectory_interpolation import candidates_to_global_states  # noqa: E402
+
+HERE = os.path.dirname(__file__)
+SCENES = sorted(glob.glob(os.path.join(HERE, "..", "fixtures", "scenes_json", "*.json")))
+DISCRETE = ("nc", "dac", "ddc", "ttc", "c")
+
+
+def random_anchors(n: int, seed: int) -> np.ndarray:
+    """(n, 40, 3) ego-frame trajectories at 0.1 s: random speed, acceleration and yaw-rate profiles, some
+    reversing, some standing still, some with sharp turns (steering saturates)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(1, 41) * 0.1
+    v0 = rng.uniform(-3.0, 22.0, (n, 1))
+    acc = rng.normal(0.0, 2.5, (n, 1)) + rng.normal(0.0, 1.0, (n, 40)).cumsum(axis=1) * 0.05
+    v = v0 + acc * t
+    v[: n // 10] = 0.0  # standing
+    yaw_rate = rng.normal(0.0, 0.3, (n, 1)) * rng.choice([0.0, 1.0, 4.0], (n, 1)) + rng.normal(0.0, 0.05, (n, 40))
+    h = np.cumsum(yaw_rate * 0.1, axis=1)
+    x = np.cumsum(v * np.cos(h) * 0.1, axis=1)
+    y = np.cumsum(v * np.sin(h) * 0.1, axis=1)
+    return np.stack([x, y, h], axis=-1)
+
+
+def _compare(a, b, label):
+    for k in DISCRETE:
+        bad = np.flatnonzero(getattr(a, k) != getattr(b, k))
+        assert len(bad) == 0, f"{label}: {k} differs on {len(bad)} candidates, e.g. #{bad[0]}"
+    for k in ("ep", "score", "progress_raw"):
+        d = np.abs(getattr(a, k) - getattr(b, k))
+        assert d.max() <= 1e-9, f"{label}: |d{k}| {d.max()} at #{int(d.argmax())}"
+    for k in ("nc", "dac", "progress_raw", "ttc", "c", "ddc"):
+        assert abs(a.reference[k] - b.reference[k]) <= 1e-9, f"{label}: reference {k}"
+    if a.states is not None:
+        d = np.abs(a.states - b.states)
+        assert d.max() <= 1e-9, f"{label}: states differ by {d.max()}"
+
+
+def _both(scene, cands, interval, label):
+    a = score_candidates(scene, cands, interval, return_states=True, backend="numpy")
+    b = score_candidates(scene, cands, interval, return_states=True, backend="numba")
+    _compare(a, b, label)
+    return a
+
+
+@pytest.mark.parametrize("path", SCENES, ids=[os.path.basename(p)[:-5] for p in SCENES])
+def test_random_anchor_sets_agree(path):
+    scene = load_scene_json(path)
+    seed = sum(map(ord, os.path.basename(path)))
+    a = _both(scene, random_anchors(1500, seed), 0.1, os.path.basename(path))
+    # the anchors exercise the metrics both ways on most scenes (not a tautology of all-ones results)
+    assert len(np.unique(a.score)) > 2
+
+
+def test_scene_with_few_candidates_and_coarse_interval_agree():
+    scene = load_scene_json(SCENES[0])
+    cands = random_anchors(40, 5)[:, 4::5]  # (40, 8, 3) at 0.5 s: the direct (raster-free) membership path
+    _both(scene, cands, 0.5, "0.5 s")
+
+
+def test_full_vocabulary_agrees(vocab_8192_path):
+    vocab = np.load(vocab_8192_path).astype(np.float64)
+    for path in SCENES[::4]:
+        _both(load_scene_json(path), vocab, 0.1, os.path.basename(path))
+
+
+@pytest.mark.parametrize("family", ["lead_braking", "intersection", "multilane_lane_change"])
+def test_synthetic_scenes_agree(family):
+    from navsim_drivedpo.synthetic.generator import generate_scene
+
+    scene = generate_scene(family, 7, 2).metric
+    _both(scene, random_anchors(1200, 11), 0.1, family)
+
+
+def test_simulation_kernel_agrees_with_stopping_and_saturated_steering():
+    scene = load_scene_json(SCENES[0])
+    ctx = ScoringContext.build(scene)
+    cands = random_anchors(600, 2)
+    cands[100:150, :, 2] += np.linspace(0, 3.0, 40)  # heading runs away: large lateral errors, steering clipped
+    poses = candidates_to_global_states(cands, 0.1, scene.ego.rear_axle, int(scene.ego.time_us))
+    for start_v in (0.0, 0.1, 12.0):
+        start = ctx.start_state.copy()
+        start[3] = start_v
+        a = simulate(poses, start, "numpy")
+        b = simulate(poses, start, "numba")
+        assert np.abs(a - b).max() <= 1e-9
+        if start_v > 1.0:
+            assert np.abs(a[100:150, :, 7]).max() == pytest.approx(np.pi / 3)  # the steering clip is exercised
+
+
+def test_locate_points_is_shapely_line_locate_point():
+    from navsim_drivedpo.scoring.kernels import locate_points
+
+    rng = np.random.default_rng(0)
+    line = np.cumsum(rng.normal(0.0, 3.0, (60, 2)), axis=0)
+    line[10] = line[9]  # a zero-length segment
+    line[30:33] = line[30] + np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 0.0]])  # a back-and-forth spike
+    pts = np.concatenate(
+        [
+            rng.uniform(line.min(0) - 5, line.max(0) + 5, (3000, 2)),
+            line,  # vertices
+            (line[1:] + line[:-1]) / 2.0,  # segment midpoints
+            line[:-1] + rng.uniform(0, 1, (59, 1)) * (line[1:] - line[:-1]),  # points on segments
+        ]
+    )
+    want = shapely.line_locate_point(shapely.LineString(line), shapely.points(pts))
+    got = locate_points(line, pts[:, 0].copy(), pts[:, 1].copy())
+    np.testing.assert_array_equal(got, want)
+
+
+def test_raster_membership_on_boundaries_agrees():
+    scene = load_scene_json(SCENES[0])
+    ctx = ScoringContext.build(scene)
+    raster = ctx.map_raster()
+    rng = np.random.default_rng(1)
+    rings = [np.asarray(e, dtype=np.float64) for e in scene.map.exteriors]
+    on_edges = np.concatenate([r[:-1] + rng.uniform(0, 1, (len(r) - 1, 1)) * (r[1:] - r[:-1]) for r in rings])
+    vertices = np.concatenate(rings)
+    cx, cy = ctx.ego_center
+    far = rng.uniform(-150, 150, (500, 2)) + [cx, cy]  # some outside the raster region (direct tests)
+    near = rng.uniform(-60, 60, (20000, 2)) + [cx, cy]
+    pts = np.concatenate([on_edges, vertices, far, near])
+    a = raster.membership(pts[:, 0].copy(), pts[:, 1].copy(), backend="numpy")
+    b = raster.membership(pts[:, 0].copy(), pts[:, 1].copy(), backend="numba")
+    np.testing.assert_array_equal(a, b)
+    assert a.any()
+
+
+def test_touching_boxes_go_to_geos_in_both_backends():
+    """An object box placed exactly flush with the ego box at t = 0 (margin 0): both backends decide the pair
+    with GEOS (touching counts) and agree."""
+    from navsim_drivedpo.scoring import collisions
+    from navsim_drivedpo.scoring.ego_geometry import ego_coords
+
+    scene = load_scene_json(os.path.join(HERE, "..", "fixtures", "scenes_json", "overlap_at_t0.json"))
+    ctx = ScoringContext.build(scene)
+    cands = random_anchors(200, 9)
+    poses = candidates_to_global_states(cands, 0.1, scene.ego.rear_axle, int(scene.ego.time_us))
+    states = simulate(poses, ctx.start_state, "numpy")
+    coords = ego_coords(states)
+    cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    a = collisions.box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
+    b = collisions.compiled_contacts(ctx, coords, cos, sin, 0)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert len(a[0]) > 0
