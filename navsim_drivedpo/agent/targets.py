@@ -73,15 +73,16 @@ class TrajectoryTargetBuilder(AbstractTargetBuilder):
 
 
 def open_pdms_cache(path: str):
-    """``navsim_drivedpo.caches.PDMSCache(path)``, with a clear error when that module is unavailable."""
+    """``navsim_drivedpo.caches.open_verified(path)`` (shard checksums, checked index, scorer version; the
+    vocabulary is checked by the builder), with a clear error when that module is unavailable."""
     try:
-        from ..caches import PDMSCache  # type: ignore
+        from ..caches import open_verified  # type: ignore
     except ImportError as e:
         raise RuntimeError(
             f"pdms_cache_path={path!r}: navsim_drivedpo.caches.PDMSCache is not available ({e}); "
             "pass a score source object with .get(token) instead"
         ) from None
-    return PDMSCache(path)
+    return open_verified(path)
 
 
 class ScoreTargetBuilder(AbstractTargetBuilder):

@@ -4,6 +4,7 @@ Format: docs/cache_format.md. Public API::
 
     build_cache(out_dir, anchors, scenes_dir=... | navsim_metric_cache=..., workers=1, ray=False, score_fn=None)
     PDMSCache(dir).get(token) -> {nc, dac, ddc, ep, ttc, c, pdms: (N,) arrays}
+    open_verified(dir, anchors=None, scene_files=None) -> PDMSCache (scorer version, vocabulary, scene hashes)
     verify_cache(dir, scenes_dir=None) -> [problems];  cache_stats(dir) -> dict
     export_gtrs(dir, out_pkl);  import_gtrs(pkl, anchors, out_dir);  restricted_load(pkl)
 """
@@ -28,7 +29,7 @@ if TYPE_CHECKING:  # the same names, for type checkers and the layer test
         vocab_hash,
     )
     from .gtrs import RestrictedUnpickler, UnsafePickleError, export_gtrs, import_gtrs, restricted_load
-    from .loader import PDMSCache
+    from .loader import CacheStaleError, PDMSCache, open_verified
     from .verify import cache_stats, verify_cache
 
 #: public name -> module that defines it, imported on first access (:func:`__getattr__`)
@@ -54,6 +55,8 @@ _LAZY = {
     "import_gtrs": ".gtrs",
     "restricted_load": ".gtrs",
     "PDMSCache": ".loader",
+    "CacheStaleError": ".loader",
+    "open_verified": ".loader",
     "cache_stats": ".verify",
     "verify_cache": ".verify",
 }
@@ -80,6 +83,8 @@ __all__ = [
     "import_gtrs",
     "restricted_load",
     "PDMSCache",
+    "CacheStaleError",
+    "open_verified",
     "cache_stats",
     "verify_cache",
 ]

@@ -43,7 +43,9 @@ from .format import (
     pdms,
     plan_shards,
     read_json,
+    SCENE_HASHES,
     sha256_bytes,
+    sha256_file,
     shard_file,
     split_row,
     EP_SCALE,
@@ -143,6 +145,17 @@ class SceneSource:
     def __init__(self, tasks: Dict[str, Any], spec: Tuple):
         self.tasks = tasks
         self.spec = spec
+        self._hashes: Dict[str, str] = {}
+
+    def hashes(self, tokens: Optional[Sequence[str]] = None) -> Dict[str, str]:
+        """token -> sha256 of the scene file (``scenes`` sources: what the cache records per scored scene, so a
+        scene changed under the same token is rescored); empty for sources without files of their own."""
+        if self.kind != "scenes":
+            return {}
+        for t in self.tasks if tokens is None else tokens:
+            if t not in self._hashes:
+                self._hashes[t] = sha256_file(self.tasks[t])
+        return {t: self._hashes[t] for t in (self.tasks if tokens is None else tokens)}
 
 
 def scene_dir_source(scenes_dir: str) -> SceneSource:
@@ -288,10 +301,15 @@ def _ray_task(source_spec, scorer_spec, poses, interval_s, token, locator) -> Sc
 class CacheWriter:
     """Owns a cache directory during a build/import: creates or resumes it, commits shards atomically."""
 
-    def __init__(self, out_dir: str, header: Dict[str, Any], plan: List[List[str]]):
+    def __init__(
+        self, out_dir: str, header: Dict[str, Any], plan: List[List[str]], scene_hashes: Optional[Dict[str, str]] = None
+    ):
         self.dir = out_dir
         self.header = header
         self.plan = plan
+        #: token -> sha256 of the scene file now (``scenes`` sources): recorded with each shard, and a recorded
+        #: shard whose scenes changed since (or that records no hashes: an earlier version's) is not done
+        self.scene_hashes = scene_hashes or None
         self.header_path = os.path.join(out_dir, HEADER_NAME)
         self.index_path = os.path.join(out_dir, INDEX_NAME)
         self.row_bytes = 3 * int(header["num_anchors"])
@@ -382,12 +400,31 @@ class CacheWriter:
                         pass
 
     def is_done(self, sid: int) -> bool:
-        """Recorded, without failed scenes, and its file has the recorded size."""
+        """Recorded, without failed scenes, its file has the recorded size, and (``scenes`` sources) it was scored
+        on the scene files as they are now."""
         e = self.recorded.get(sid)
         if e is None or e["failed"]:
             return False
+        if self.scene_hashes is not None and e.get(SCENE_HASHES) != self._planned_hashes(sid):
+            return False
         p = os.path.join(self.dir, e["file"])
         return os.path.isfile(p) and os.path.getsize(p) == e["bytes"] == len(e["tokens"]) * self.row_bytes
+
+    def _planned_hashes(self, sid: int) -> Optional[Dict[str, str]]:
+        if self.scene_hashes is None:
+            return None
+        return {t: self.scene_hashes[t] for t in self.plan[sid]}
+
+    def stale(self) -> List[int]:
+        """Recorded shards (without failures) that are not done only because their scenes changed or they
+        record no scene hashes: rescored by this build."""
+        if self.scene_hashes is None:
+            return []
+        return [
+            s
+            for s, e in sorted(self.recorded.items())
+            if not e["failed"] and e.get(SCENE_HASHES) != self._planned_hashes(s)
+        ]
 
     def pending(self) -> List[int]:
         return [sid for sid in range(len(self.plan)) if not self.is_done(sid)]
@@ -415,6 +452,8 @@ class CacheWriter:
             "sha256": sha256_bytes(data),
             "failed": failed,
         }
+        if self.scene_hashes is not None:
+            entry[SCENE_HASHES] = self._planned_hashes(sid)
         self.recorded[sid] = entry
         self._write_index()  # 2) only then the index says it exists
         return entry
@@ -565,6 +604,8 @@ class BuildReport:
     resumed: bool = False
     shards_skipped: int = 0
     shards_built: int = 0
+    #: recorded shards rescored because a scene file changed since (or they record no scene hashes)
+    shards_stale: int = 0
     scenes_scored: int = 0
     seconds: float = 0.0
     failed: Dict[str, str] = field(default_factory=dict)
@@ -632,7 +673,7 @@ def build_cache(
     plan = plan_shards(source.tasks.keys(), shard_size)
     tokens = [t for chunk in plan for t in chunk]
     header = make_header(a, version, tokens, shard_size, source.kind)
-    with CacheWriter(out_dir, header, plan) as writer:
+    with CacheWriter(out_dir, header, plan, source.hashes(tokens)) as writer:
         return _build_into(
             writer, a, source, plan, tokens, version, score_fn, workers, ray, ray_address, start_method, progress, t0
         )
@@ -656,7 +697,14 @@ def _build_into(
     out_dir = writer.dir
     pending = writer.pending()
     report = BuildReport(
-        out_dir, len(tokens), a.num, len(plan), version, resumed=writer.resumed, shards_skipped=len(plan) - len(pending)
+        out_dir,
+        len(tokens),
+        a.num,
+        len(plan),
+        version,
+        resumed=writer.resumed,
+        shards_skipped=len(plan) - len(pending),
+        shards_stale=len(writer.stale()),
     )
     tasks = [(t, source.tasks[t]) for sid in pending for t in plan[sid]]
     shard_of = {t: sid for sid in pending for t in plan[sid]}

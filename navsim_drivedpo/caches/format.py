@@ -390,3 +390,114 @@ def check_index(index: Dict[str, Any], path: str) -> None:
     for i, s in enumerate(index["shards"]):
         if not isinstance(s, dict) or not all(k in s for k in ("id", "file", "tokens", "bytes", "sha256", "failed")):
             raise CacheError(f"{path}: index entry shards[{i}] lacks one of id, file, tokens, bytes, sha256, failed")
+        if not isinstance(s["tokens"], list) or not isinstance(s["failed"], dict):
+            raise CacheError(f"{path}: index entry shards[{i}]: 'tokens' must be a list and 'failed' an object")
+        hashes = s.get(SCENE_HASHES)
+        if hashes is not None:
+            planned = set(s["tokens"]) | set(s["failed"])
+            if not isinstance(hashes, dict) or set(hashes) != planned:
+                raise CacheError(
+                    f"{path}: index entry shards[{i}]: '{SCENE_HASHES}' must map every token of the shard to a hash"
+                )
+
+
+#: the shard-entry field recording, per planned token, the sha256 of the scene file it was scored on
+#: (``scenes`` sources; absent for NAVSIM metric caches and GTRS imports, and in caches built before it existed)
+SCENE_HASHES = "scene_sha256"
+
+
+def index_problems(
+    header: Dict[str, Any], index: Dict[str, Any], path: str, allow_incomplete: bool = False
+) -> List[str]:
+    """What is structurally wrong with ``index`` (already :func:`check_index`-ed) against ``header``: shard ids
+    outside the plan or recorded twice, file names, rows out of token order, a token in two shards, shards that
+    are not the plan's consecutive chunks of the sorted tokens, and (a complete cache) the recorded scenes not
+    hashing to the planned set or ``complete`` wrong. No file is read. Used by ``PDMSCache`` when it opens a
+    cache (so a tampered index is refused, not read at the wrong rows) and by ``cache verify``."""
+    problems: List[str] = []
+    plan = header["plan"]
+    if index.get("num_shards") != plan["num_shards"]:
+        problems.append(f"{path}: num_shards {index.get('num_shards')} != header plan.num_shards {plan['num_shards']}")
+    seen: Dict[str, int] = {}
+    recorded = set()
+    chunks: Dict[int, List[str]] = {}
+    for e in index["shards"]:
+        sid = e["id"]
+        if isinstance(sid, bool) or not isinstance(sid, int) or not 0 <= sid < plan["num_shards"]:
+            problems.append(f"{path}: shard id {sid!r} outside 0..{plan['num_shards'] - 1}")
+            continue
+        if sid in recorded:
+            problems.append(f"{path}: shard {sid} recorded twice")
+        recorded.add(sid)
+        if e["file"] != shard_file(sid):
+            problems.append(f"{path}: shard {sid} file '{e['file']}' (expected '{shard_file(sid)}')")
+        chunk = sorted(list(e["tokens"]) + list(e["failed"]))
+        chunks[sid] = chunk
+        if list(e["tokens"]) != sorted(e["tokens"]):
+            problems.append(f"{path}: shard {sid} rows are not in token order")
+        for t in chunk:
+            if t in seen:
+                problems.append(f"{path}: token '{t}' in shards {seen[t]} and {sid}")
+            seen[t] = sid
+    ss = plan["shard_size"]
+    for sid, chunk in sorted(chunks.items()):
+        last = sid == plan["num_shards"] - 1
+        if len(chunk) != ss and not (last and 0 < len(chunk) <= ss):
+            problems.append(f"{path}: shard {sid} holds {len(chunk)} scenes, the plan puts {ss} per shard")
+    ordered = [t for sid in sorted(chunks) for t in chunks[sid]]
+    if ordered != sorted(ordered):
+        problems.append(f"{path}: shards are not consecutive chunks of the sorted token list")
+    missing = sorted(set(range(plan["num_shards"])) - recorded)
+    if missing:
+        if not allow_incomplete:
+            problems.append(
+                f"incomplete: {len(missing)} of {plan['num_shards']} shards not recorded (e.g. {missing[:5]}); "
+                "resume the build"
+            )
+    elif len(ordered) != plan["num_scenes"] or tokens_hash(ordered) != plan["tokens_sha256"]:
+        problems.append(
+            f"{path}: recorded scenes ({len(ordered)}) do not match the planned scene set ({plan['num_scenes']} "
+            "scenes, token hash)"
+        )
+    if bool(index.get("complete")) != (not missing):
+        problems.append(f"{path}: 'complete' is {index.get('complete')} but {len(missing)} shards are missing")
+    return problems
+
+
+def recorded_scene_hashes(index: Dict[str, Any]) -> Tuple[Dict[str, str], List[int]]:
+    """(token -> scene sha256 recorded when it was scored, ids of shards that record none)."""
+    out: Dict[str, str] = {}
+    without: List[int] = []
+    for e in index["shards"]:
+        h = e.get(SCENE_HASHES)
+        if h is None:
+            without.append(e["id"])
+        else:
+            out.update(h)
+    return out, without
+
+
+def scene_hash_problems(
+    cache_dir: str, header: Dict[str, Any], index: Dict[str, Any], current: Dict[str, str]
+) -> List[str]:
+    """Scenes whose file changed since they were scored (``current``: token -> sha256 of the scene file now).
+    A cache of a ``scenes`` source whose shards record no scene hashes (built before they were recorded) is one
+    problem with the remedy: rerun ``cache build``, which rescores those shards and records them. Other sources
+    (NAVSIM metric cache, GTRS import) record no scene hashes: nothing to compare."""
+    if header.get("source", {}).get("kind") != "scenes" or not current:
+        return []
+    problems: List[str] = []
+    recorded, without = recorded_scene_hashes(index)
+    if without:
+        problems.append(
+            f"{os.path.join(cache_dir, INDEX_NAME)}: {len(without)} shard(s) record no scene hashes (built by an "
+            f"earlier version): rerun 'drivedpo cache build' on this cache to rescore them and record the hashes"
+        )
+    changed = sorted(t for t, h in current.items() if t in recorded and recorded[t] != h)
+    if changed:
+        t = changed[0]
+        problems.append(
+            f"{len(changed)} scene(s) changed since they were scored (e.g. '{t}': scene file sha256 "
+            f"{current[t][:16]}…, scored on {recorded[t][:16]}…): rerun 'drivedpo cache build' to rescore them"
+        )
+    return problems

@@ -24,6 +24,8 @@ from .format import (
     CacheError,
     check_header,
     check_index,
+    index_problems,
+    scene_hash_problems,
     invalid_flags,
     read_json,
     sha256_file,
@@ -33,14 +35,20 @@ from .format import (
 
 
 class PDMSCache:
-    """A read-only view of a cache directory.
+    """A read-only view of a cache directory, checked as it is read.
 
     cache_dir: a directory written by ``drivedpo cache build`` / ``import-gtrs``.
-    check_sha256: hash each shard once when first mapped (reads the shard; off by default, ``verify`` does it).
+    check_sha256: hash each shard once when it is first mapped, against ``index.json`` (on by default: a
+        tampered or corrupt shard is refused with :class:`CacheCorruptError`, never read; ~3 MB per shard).
     allow_incomplete: open a cache whose build has not finished (only recorded shards are visible).
+
+    Opening also refuses an index that is structurally wrong (``format.index_problems``: rows out of token
+    order, a token in two shards, shards off the plan, ...), which would make rows answer for the wrong token.
+    Consumers that train on the scores open caches with :func:`open_verified` (scorer version, vocabulary,
+    scene hashes too).
     """
 
-    def __init__(self, cache_dir: str, check_sha256: bool = False, allow_incomplete: bool = False):
+    def __init__(self, cache_dir: str, check_sha256: bool = True, allow_incomplete: bool = False):
         self.dir = os.path.abspath(cache_dir)
         self.check_sha256 = check_sha256
         hp = os.path.join(self.dir, HEADER_NAME)
@@ -57,6 +65,13 @@ class PDMSCache:
                 f"{index.get('num_shards')} shards recorded); resume it with 'drivedpo cache build' "
                 f"or open with allow_incomplete=True"
             )
+        problems = index_problems(self.header, index, ip, allow_incomplete=allow_incomplete)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise CacheCorruptError(
+                f"{problems[0]}{more}: the index does not describe this cache; run 'drivedpo cache verify {self.dir}'"
+            )
+        self.index = index
         self.num_anchors: int = int(self.header["num_anchors"])
         self.row_bytes = 3 * self.num_anchors
         self._shards: List[Dict[str, Any]] = sorted(index["shards"], key=lambda s: int(s["id"]))
@@ -225,3 +240,68 @@ class PDMSCache:
                 f"PDMS cache {os.path.join(self.dir, HEADER_NAME)} (shape {list(self.vocab_shape)})",
                 f"{self.dir}: cache was built for a different anchor vocabulary",
             )
+
+    def check_scorer_version(self, current: Optional[str] = None) -> None:
+        """Refuse (:class:`CacheError`) scores of an earlier version of this package's PDM scorer: a header
+        ``scorer_version`` of the form ``drivedpo-pdms-*`` other than ``current`` (default:
+        ``navsim_drivedpo.scoring.SCORER_VERSION``), whose numbers may differ from what the scorer gives now.
+        A cache of another scorer (``--scorer MODULE:FUNCTION``, a GTRS import ``external:*``) was asked for by
+        name when it was built and is accepted."""
+        if current is None:
+            from ..scoring import SCORER_VERSION as current  # noqa: N811
+        v = str(self.scorer_version)
+        if v.startswith(OUR_SCORER_PREFIX) and v != current:
+            raise CacheError(
+                f"{os.path.join(self.dir, HEADER_NAME)}: scored by scorer version '{v}', this build's scorer is "
+                f"'{current}': the cached scores may differ; rebuild the cache ('drivedpo cache build' into a new "
+                "--out)"
+            )
+
+    def check_scenes(self, scene_files: Dict[str, str]) -> None:
+        """Refuse (:class:`CacheStaleError`) when a scene file changed since its token was scored (``scene_files``:
+        token -> path of its ``*.scene.npz`` now; tokens not in the cache are ignored), or when the cache (a
+        ``scenes`` source) records no scene hashes (built by an earlier version; a rerun of ``cache build``
+        rescores and records them)."""
+        from .format import sha256_file
+
+        current = {t: sha256_file(p) for t, p in scene_files.items() if t in self._where}
+        problems = scene_hash_problems(self.dir, self.header, self.index, current)
+        if problems:
+            raise CacheStaleError(f"{self.dir}: " + "; ".join(problems))
+
+
+#: the ``SCORER_VERSION`` prefix of this package's own PDM scorer (``navsim_drivedpo.scoring``)
+OUR_SCORER_PREFIX = "drivedpo-pdms-"
+
+
+class CacheStaleError(CacheError):
+    """Cached scores no longer describe the scenes (a scene file changed under the same token since it was scored,
+    or the cache records no scene hashes): rerun ``drivedpo cache build``."""
+
+
+def scene_files_by_token(files: Iterable[str]) -> Dict[str, str]:
+    """token -> path for ``*.scene.npz`` paths (the token is the file name stem, as ``cache build`` takes it)."""
+    from ..scenes.io import SCENE_SUFFIX
+
+    return {os.path.basename(p)[: -len(SCENE_SUFFIX)]: p for p in files if p.endswith(SCENE_SUFFIX)}
+
+
+def open_verified(
+    cache_dir: str,
+    anchors: Any = None,
+    vocab_source: Optional[str] = None,
+    scene_files: Optional[Iterable[str]] = None,
+    allow_incomplete: bool = False,
+) -> PDMSCache:
+    """A :class:`PDMSCache` for consumers that use the scores (training targets, DPO pairs, ablations): shard
+    checksums on first read and a checked index (as every ``PDMSCache``), the scorer version
+    (:meth:`PDMSCache.check_scorer_version`), the vocabulary identity when ``anchors`` is given (a path, array,
+    ``Anchors`` or hash; :meth:`PDMSCache.check_vocab`) and, when ``scene_files`` (``*.scene.npz`` paths) are
+    given, that none changed since it was scored (:meth:`PDMSCache.check_scenes`)."""
+    c = PDMSCache(cache_dir, check_sha256=True, allow_incomplete=allow_incomplete)
+    c.check_scorer_version()
+    if anchors is not None:
+        c.check_vocab(anchors, vocab_source)
+    if scene_files is not None:
+        c.check_scenes(scene_files_by_token(scene_files))
+    return c

@@ -22,11 +22,12 @@ from .format import (
     as_anchors,
     check_header,
     check_index,
+    index_problems,
     invalid_flags,
     read_json,
+    scene_hash_problems,
     sha256_file,
     shard_file,
-    tokens_hash,
     unpack_flags,
 )
 
@@ -59,32 +60,17 @@ def verify_cache(
         check_index(index, ip)
     except CacheError as e:
         return [str(e)]
-    if index.get("num_shards") != plan["num_shards"]:
-        problems.append(f"{ip}: num_shards {index.get('num_shards')} != header plan.num_shards {plan['num_shards']}")
+    problems.extend(index_problems(header, index, ip))
     seen: Dict[str, int] = {}
-    all_tokens: List[str] = []
     failed: Dict[str, str] = {}
     recorded = set()
-    chunks: Dict[int, List[str]] = {}
     for e in index["shards"]:
         sid = e["id"]
-        if not isinstance(sid, int) or not 0 <= sid < plan["num_shards"]:
-            problems.append(f"{ip}: shard id {sid!r} outside 0..{plan['num_shards'] - 1}")
-            continue
-        if sid in recorded:
-            problems.append(f"{ip}: shard {sid} recorded twice")
+        if isinstance(sid, bool) or not isinstance(sid, int) or not 0 <= sid < plan["num_shards"]:
+            continue  # reported by index_problems
         recorded.add(sid)
-        if e["file"] != shard_file(sid):
-            problems.append(f"{ip}: shard {sid} file '{e['file']}' (expected '{shard_file(sid)}')")
-        chunk = sorted(list(e["tokens"]) + list(e["failed"]))
-        chunks[sid] = chunk
-        if list(e["tokens"]) != sorted(e["tokens"]):
-            problems.append(f"{ip}: shard {sid} rows are not in token order")
-        for t in chunk:
-            if t in seen:
-                problems.append(f"{ip}: token '{t}' in shards {seen[t]} and {sid}")
+        for t in list(e["tokens"]) + list(e["failed"]):
             seen[t] = sid
-        all_tokens.extend(chunk)
         failed.update(e["failed"])
         path = os.path.join(cache_dir, e["file"])
         want = len(e["tokens"]) * row_bytes
@@ -110,28 +96,6 @@ def verify_cache(
                     f"{a}"
                 )
             del m
-    # plan conformity: consecutive sorted chunks of shard_size
-    ss = plan["shard_size"]
-    for sid, chunk in sorted(chunks.items()):
-        last = sid == plan["num_shards"] - 1
-        if len(chunk) != ss and not (last and 0 < len(chunk) <= ss):
-            problems.append(f"{ip}: shard {sid} holds {len(chunk)} scenes, the plan puts {ss} per shard")
-    ordered = [t for sid in sorted(chunks) for t in chunks[sid]]
-    if ordered != sorted(ordered):
-        problems.append(f"{ip}: shards are not consecutive chunks of the sorted token list")
-    missing_shards = sorted(set(range(plan["num_shards"])) - recorded)
-    if missing_shards:
-        problems.append(
-            f"incomplete: {len(missing_shards)} of {plan['num_shards']} shards not recorded "
-            f"(e.g. {missing_shards[:5]}); resume the build"
-        )
-    elif len(all_tokens) != plan["num_scenes"] or tokens_hash(all_tokens) != plan["tokens_sha256"]:
-        problems.append(
-            f"{ip}: recorded scenes ({len(all_tokens)}) do not match the planned scene set ({plan['num_scenes']} "
-            "scenes, token hash)"
-        )
-    if bool(index.get("complete")) != (not missing_shards):
-        problems.append(f"{ip}: 'complete' is {index.get('complete')} but {len(missing_shards)} shards are missing")
     for t, why in sorted(failed.items()):
         problems.append(f"scene '{t}' failed: {why}")
     # stray files
@@ -152,10 +116,11 @@ def verify_cache(
         from .builder import scene_dir_source
 
         try:
-            want = set(scene_dir_source(scenes_dir).tasks)
+            source = scene_dir_source(scenes_dir)
         except CacheError as e:
             problems.append(str(e))
         else:
+            want = set(source.tasks)
             have = set(seen)
             scored = have - set(failed)
             miss = sorted(want - scored)
@@ -164,6 +129,7 @@ def verify_cache(
                 problems.append(f"{len(miss)} scene(s) of {scenes_dir} have no scores in the cache (e.g. {miss[:5]})")
             if extra:
                 problems.append(f"{len(extra)} cached token(s) are not in {scenes_dir} (e.g. {extra[:5]})")
+            problems.extend(scene_hash_problems(cache_dir, header, index, source.hashes(sorted(want & scored))))
     if anchors is not None:
         a = as_anchors(anchors)
         if a.sha256 != header["anchors"]["sha256"]:

@@ -36,9 +36,11 @@ def _print_failures(failed, out=sys.stderr) -> None:
 
 def _summary(r, verb: str) -> str:
     rate = r.anchor_scenes_per_s
+    stale = getattr(r, "shards_stale", 0)
+    changed = f", {stale} rescored: their scenes changed since they were scored" if stale else ""
     s = (
         f"{verb} {r.out_dir}: {r.num_scenes} scenes x {r.num_anchors} anchors in {r.num_shards} shards "
-        f"({r.shards_built} written, {r.shards_skipped} already complete{', resumed' if r.resumed else ''}), "
+        f"({r.shards_built} written, {r.shards_skipped} already complete{', resumed' if r.resumed else ''}{changed}), "
         f"scorer {r.scorer_version}, {r.seconds:.1f} s"
     )
     if r.scenes_scored:

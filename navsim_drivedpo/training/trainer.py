@@ -440,6 +440,7 @@ def train_stage(
         )
     if dataset is None:
         files = select_scene_files(cfg.scenes, cfg.train_split, cfg.max_scenes)
+        _check_cache_scenes(cfg, files)
         dataset = SceneDataset(files, agent.get_feature_builders(), agent.get_target_builders(), progress=cfg.progress)
     heldout = None
     if loss_name == "dpo":
@@ -563,10 +564,20 @@ def _plain(x):
     return json.loads(json.dumps(x, default=str))
 
 
+def _check_cache_scenes(cfg: TrainConfig, files: List[str]) -> None:
+    """The PDMS cache was scored on these very scene files (``caches.open_verified``: a scene changed under the
+    same token since it was scored is refused, naming the remedy: rerun ``cache build``)."""
+    if os.path.isfile(os.path.join(cfg.pdms_cache, "header.json")):
+        from ..caches.loader import open_verified
+
+        open_verified(cfg.pdms_cache, scene_files=files)
+
+
 def build_dataset(cfg: TrainConfig, split: Optional[str] = None) -> SceneDataset:
     """Features and targets of the training split, with the builders of the configured agent."""
     agent = build_agent(cfg, "distill", None)
     files = select_scene_files(cfg.scenes, split if split is not None else cfg.train_split, cfg.max_scenes)
+    _check_cache_scenes(cfg, files)
     return SceneDataset(files, agent.get_feature_builders(), agent.get_target_builders(), progress=cfg.progress)
 
 

@@ -66,12 +66,12 @@ def test_corrupt_bytes_detected(copy_ref):
     raw[100] ^= 0x01  # inside row 0's EP plane: only the checksum can see this
     raw[3 * 48 + 5] = 0xFF  # row 1's flags of anchor 5: an impossible packing
     open(p, "wb").write(bytes(raw))
-    c = PDMSCache(d)
+    c = PDMSCache(d, check_sha256=False)  # the flag check alone
     t0, t1 = c.tokens[0], c.tokens[1]
     with pytest.raises(CacheCorruptError, match=f"invalid packed flags 0xff for token '{t1}' anchor 5"):
         c.get(t1)
     with pytest.raises(CacheCorruptError, match="checksum mismatch"):
-        PDMSCache(d, check_sha256=True).get(t0)
+        PDMSCache(d).get(t0)  # checksums are on by default
     probs = verify_cache(d)
     assert any("sha256 mismatch" in p for p in probs) and any("invalid packed flag" in p for p in probs)
 
