@@ -40,7 +40,7 @@ def register(sub) -> None:
         "--variants",
         default=None,
         help="comma-separated variants (default: the paper's tables and the control; 'all' adds the "
-        "supplementary unified_xyth)",
+        "supplementary unified_xyth and dpo_mode)",
     )
     b.add_argument("--threads", type=int, default=None, help="torch CPU threads of the main process")
     b.set_defaults(func=_cmd_ablate)

@@ -30,15 +30,18 @@ VARIANTS: Tuple[Tuple[str, str, str], ...] = (
     ("dpo_vanilla", "policy", "unified + Safety DPO, vanilla rejection"),
     ("dpo_distance", "policy", "unified + Safety DPO, distance-based rejection"),
     ("dpo_imitation", "policy", "unified + Safety DPO, imitation-based rejection"),
+    ("dpo_mode", "policy", "unified + Safety DPO, rejected = the policy's own unsafe decision (ours, not the paper's)"),
 )
 VARIANT_NAMES = tuple(v for v, _, _ in VARIANTS)
 #: what a preset runs unless ``variants`` says otherwise: the paper's Tables 3 and 4 and the control.
-#: ``unified_xyth`` (the Sim metric question) is a supplementary run: ``--variants unified_xyth`` (or ``all``)
-DEFAULT_VARIANTS = tuple(v for v in VARIANT_NAMES if v != "unified_xyth")
+#: ``unified_xyth`` (the Sim metric question) and ``dpo_mode`` (a rejection rule of ours) are supplementary runs:
+#: ``--variants unified_xyth,dpo_mode`` (or ``all``)
+SUPPLEMENTARY_VARIANTS = ("unified_xyth", "dpo_mode")
+DEFAULT_VARIANTS = tuple(v for v in VARIANT_NAMES if v not in SUPPLEMENTARY_VARIANTS)
 #: the learning-rate schedules a stage may use (``training.trainer.StageConfig.scheduler``)
 SCHEDULERS = ("constant", "cosine")
 #: variants that start from the same seed's ``unified`` policy (a second stage of ``dpo_epochs``)
-FROM_UNIFIED = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation")
+FROM_UNIFIED = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation", "dpo_mode")
 
 
 def _fail(name: str, reason: str) -> None:

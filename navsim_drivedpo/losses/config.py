@@ -67,7 +67,7 @@ from ..scoring.metrics import MULTIPLIERS, PDMS_INPUTS, TOTAL_WEIGHT, WEIGHTED
 __all__ = ["REJECTION_STRATEGIES", "SUBSCORE_NAMES", "DistillationConfig", "SafetyDPOConfig", "ScoreLearningConfig"]
 
 #: Rejected-anchor strategies of Safety DPO (paper Table 4).
-REJECTION_STRATEGIES = ("imitation", "distance", "vanilla")
+REJECTION_STRATEGIES = ("imitation", "distance", "vanilla", "mode")
 
 #: Canonical short names of the PDM sub-scores, in PDMS order.
 SUBSCORE_NAMES = PDMS_INPUTS  # scoring.metrics
@@ -165,7 +165,7 @@ class SafetyDPOConfig:
     Attributes:
         num_samples: K, anchors drawn from π_θ per sample (>= 1; capped at N without replacement).
         with_replacement: multinomial sampling with replacement (True) or without (False).
-        rejection: ``"imitation"`` | ``"distance"`` | ``"vanilla"`` (see ``safety_dpo``).
+        rejection: ``"imitation"`` | ``"distance"`` | ``"vanilla"`` | ``"mode"`` (ours; see ``safety_dpo``).
         tau: PDMS threshold; an anchor is "unsafe" (eligible as rejected) iff PDMS < tau.
         beta: DPO temperature β (> 0).
         kl_weight: λ_kl on KL(π_θ ‖ π_ref) (>= 0).

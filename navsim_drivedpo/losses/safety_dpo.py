@@ -11,7 +11,11 @@ Per sample b (all steps vectorised over the batch and over the K samples):
    * ``"imitation"`` (default): the anchor closest to the human trajectory among those with
      PDMS < tau — "looks human-like but is unsafe";
    * ``"distance"``: the anchor closest to ``a_w`` among those with PDMS < tau;
-   * ``"vanilla"``: the anchor with the lowest ``p_unified`` (no PDMS filter).
+   * ``"vanilla"``: the anchor with the lowest ``p_unified`` (no PDMS filter);
+   * ``"mode"`` (ours, not the paper's; a supplementary ablation): the policy's own decision, the argmax of
+     ``π_θ`` (added to the sampled set), when its PDMS < tau; otherwise the ``"imitation"`` choice.  The
+     proving ground found that the paper's rules almost never pair the anchor the policy would output
+     (docs/ablation.md), so lowering the rejected anchors rarely changes a decision; this rule targets it.
 
    Distances are the same metric as the similarity (``targets.trajectory_distance`` with the
    distillation config's heading settings).  Ties go to the first sampled position.
@@ -110,6 +114,7 @@ def select_preference_pairs(
     anchors: Optional[torch.Tensor] = None,
     use_heading: bool = False,
     heading_weight: float = 1.0,
+    policy_mode: Optional[torch.Tensor] = None,
 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Chosen / rejected anchors among the sampled ones.
 
@@ -117,11 +122,12 @@ def select_preference_pairs(
         sampled: ``(B, K)`` int64 anchor indices (duplicates allowed).
         log_target: ``(B, N)`` log p_unified (the chosen anchor maximises it).
         pdms: ``(B, N)`` PDMS in [0, 1] (an anchor is eligible as rejected iff PDMS < tau).
-        rejection: ``"imitation"`` | ``"distance"`` | ``"vanilla"``.
+        rejection: ``"imitation"`` | ``"distance"`` | ``"vanilla"`` | ``"mode"``.
         tau: PDMS threshold.
         human_distance: ``(B, N)`` metres to the human trajectory; required for ``"imitation"``.
         anchors: ``(N, T, 3)`` anchor poses; required for ``"distance"``.
         use_heading, heading_weight: distance settings for ``"distance"``.
+        policy_mode: ``(B,)`` int64 argmax of the policy; required for ``"mode"``.
 
     Returns:
         ``(chosen, rejected, valid)``: ``(B,)`` int64 anchor indices and a ``(B,)`` bool mask.
@@ -144,11 +150,11 @@ def select_preference_pairs(
         if rejection == "vanilla":
             rejected_pos = target_s.argmin(dim=1, keepdim=True)
             has_rejected = torch.ones_like(chosen, dtype=torch.bool)
-        elif rejection in ("imitation", "distance"):
+        elif rejection in ("imitation", "distance", "mode"):
             eligible = pdms.detach().to(log_target.device).gather(1, sampled) < tau  # (B, K)
-            if rejection == "imitation":
+            if rejection in ("imitation", "mode"):
                 if human_distance is None:
-                    raise ValueError("human_distance: required for rejection='imitation'")
+                    raise ValueError(f"human_distance: required for rejection={rejection!r}")
                 if human_distance.shape != log_target.shape:
                     raise ValueError(
                         f"human_distance: expected {tuple(log_target.shape)}, got {tuple(human_distance.shape)}"
@@ -171,9 +177,18 @@ def select_preference_pairs(
             rejected_pos = key.argmin(dim=1, keepdim=True)
             has_rejected = eligible.any(dim=1)
         else:
-            raise ValueError(f"rejection: must be one of ('imitation', 'distance', 'vanilla'), got {rejection!r}")
+            raise ValueError(
+                f"rejection: must be one of ('imitation', 'distance', 'vanilla', 'mode'), got {rejection!r}"
+            )
 
         rejected = sampled.gather(1, rejected_pos).squeeze(1)
+        if rejection == "mode":
+            if policy_mode is None or policy_mode.shape != chosen.shape:
+                raise ValueError(f"policy_mode: required for rejection='mode', shape {tuple(chosen.shape)}")
+            mode = policy_mode.detach().to(device=log_target.device, dtype=torch.long)
+            mode_unsafe = pdms.detach().to(log_target.device).gather(1, mode[:, None]).squeeze(1) < tau
+            rejected = torch.where(mode_unsafe, mode, rejected)
+            has_rejected = has_rejected | mode_unsafe
         rejected = torch.where(has_rejected, rejected, torch.full_like(rejected, -1))
         valid = has_rejected & (rejected != chosen)
     return chosen, rejected, valid
@@ -327,6 +342,7 @@ def safety_dpo_loss(
             anchors=anchors,
             use_heading=dcfg.use_heading,
             heading_weight=dcfg.heading_weight,
+            policy_mode=logits.detach().argmax(dim=1) if config.rejection == "mode" else None,
         )
         log_ref = F.log_softmax(reference_logits.detach().float(), dim=-1)
 

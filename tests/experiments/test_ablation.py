@@ -57,7 +57,7 @@ def test_control_has_the_epochs_of_distill_plus_dpo(tiny):
         total = cfg.distill_epochs + cfg.dpo_epochs
         assert _result(out, "unified", s)["epochs"]["total"] == cfg.distill_epochs
         assert _result(out, "control", s)["epochs"] == {"distill": total, "dpo": 0, "total": total}
-        for v in ("dpo_vanilla", "dpo_distance", "dpo_imitation"):
+        for v in ("dpo_vanilla", "dpo_distance", "dpo_imitation", "dpo_mode"):
             assert _result(out, v, s)["epochs"] == {
                 "distill": cfg.distill_epochs,
                 "dpo": cfg.dpo_epochs,
@@ -93,7 +93,7 @@ def test_supervision_weights_and_k(tiny):
             assert r["N"] == cfg.anchors and r["K"] == cfg.anchors // 8, v
             if v in want:
                 assert (r["w1"], r["w2"]) == want[v], v
-        for v in ("vanilla", "distance", "imitation"):
+        for v in ("vanilla", "distance", "imitation", "mode"):
             assert _result(out, f"dpo_{v}", s)["rejection"] == v
 
 
@@ -197,7 +197,7 @@ def test_default_variants_leave_out_the_supplementary_run_and_all_adds_it():
     from navsim_drivedpo.experiments.ablation_config import DEFAULT_VARIANTS
 
     assert preset("proving-ground").variants == list(DEFAULT_VARIANTS)
-    assert "unified_xyth" not in DEFAULT_VARIANTS and "control" in DEFAULT_VARIANTS
+    assert not {"unified_xyth", "dpo_mode"} & set(DEFAULT_VARIANTS) and "control" in DEFAULT_VARIANTS
     assert AblationConfig(variants=["all"]).variants == list(VARIANT_NAMES)
     assert AblationConfig(variants=["dpo_imitation", "unified"]).variants == ["unified", "dpo_imitation"]
     with pytest.raises(ValueError, match=r"AblationConfig\.scheduler: must be one of"):

@@ -133,6 +133,37 @@ def test_imitation_rejected_is_the_human_like_unsafe_anchor():
     assert (c.item(), r.item()) == (3, 1)  # floor: PDMS 0 has the lowest target
 
 
+def test_mode_rejection_rejects_the_unsafe_policy_decision_else_falls_back_to_imitation():
+    # anchors 0..4 at x offsets; human at 0.  Row 0: the policy's argmax (anchor 2) is unsafe and NOT sampled ->
+    # rejected = 2.  Row 1: the argmax (anchor 0) is safe -> the imitation rule (closest unsafe sampled = 1).
+    # Row 2: argmax safe and nothing sampled unsafe -> masked.
+    offsets = torch.tensor([0.2, 0.4, 3.0, 5.0, 8.0])
+    anchors = torch.zeros(5, 2, 3)
+    anchors[:, :, 0] = offsets[:, None]
+    human = torch.zeros(3, 2, 3)
+    pdms = torch.tensor([[1.0, 0.0, 0.1, 0.9, 0.0], [1.0, 0.0, 0.1, 0.9, 0.0], [1.0, 0.9, 0.8, 0.9, 0.0]])
+    dist = trajectory_distance(anchors, human)
+    lt = unified_log_target(dist, pdms)
+    sampled = torch.tensor([[0, 1, 3], [0, 1, 3], [0, 1, 3]])
+    mode = torch.tensor([2, 0, 0])
+    c, r, v = select_preference_pairs(sampled, lt, pdms, rejection="mode", human_distance=dist, policy_mode=mode)
+    assert c.tolist() == [0, 0, 0] and r.tolist() == [2, 1, -1] and v.tolist() == [True, True, False]
+    c2, r2, v2 = select_preference_pairs(sampled, lt, pdms, rejection="imitation", human_distance=dist)
+    assert r2.tolist() == [1, 1, -1]  # the paper's rule never pairs the unsafe decision of row 0
+    with pytest.raises(ValueError, match="policy_mode: required"):
+        select_preference_pairs(sampled, lt, pdms, rejection="mode", human_distance=dist)
+    # through the loss: the mode is the logits' argmax; only the decision's log-prob is pushed down
+    logits = torch.full((3, 5), -1.0)
+    logits[0, 2] = logits[1, 0] = logits[2, 0] = 2.0
+    logits.requires_grad_(True)
+    res = safety_dpo_loss(
+        logits, logits.detach(), anchors, human, pdms, SafetyDPOConfig(rejection="mode"), sampled=sampled
+    )
+    assert res.rejected.tolist() == [2, 1, -1] and res.num_pairs == 2
+    res.dpo_loss.backward()
+    assert logits.grad[0, 2] > 0  # gradient descent lowers the unsafe decision's logit
+
+
 def test_masking_when_no_sampled_anchor_is_unsafe(make_anchors):
     anchors, human, pdms, dist, lt, sampled = _case(b=5, seed=3, make_anchors=make_anchors)
     pdms = pdms.clone()
