@@ -1,5 +1,11 @@
 """Scoring benchmark: seconds per scene for every anchor of a vocabulary, anchors/s, peak memory, one core.
 
+Both backends run side by side in the same process, scene by scene: the numpy reference path and the compiled
+path (numba kernels, when installed), at the vocabulary's size and at twice it (the vocabulary plus its mirror
+image, y -> -y: 16,384 anchors for the public 8192 one). Per scene the time includes building the scene's
+scoring context (map raster), as a cache build pays it. The summary gives the ratio and the navtrain-scale
+projection (:data:`NAVTRAIN_SCENES` scenes) in core-hours, against the targets of issue 14.
+
 Inputs are arguments (:func:`run_scoring_bench`; ``drivedpo bench score``): the vocabulary (default: the package's
 default vocabulary), an optional folder of pdm-scene/1 JSON scenes (``make bench`` passes the edge scenes of
 ``tests/fixtures/scenes_json``) plus three synthetic scenes. With ``navsim`` (a NAVSIM v1.1 checkout) and
@@ -28,6 +34,10 @@ JSON_SCENES = (
     "objects_mid_horizon",
 )
 SYNTHETIC_FAMILIES = ("lead_braking", "intersection", "multilane_lane_change")
+NAVTRAIN_SCENES = 103_000  # navtrain scenes, for the core-hour projection
+TARGET_S_PER_SCENE = 0.15  # s per 8192-anchor scene on one core (compiled path)
+TARGET_RATIO = 3.0  # compiled path vs numpy path, same run
+TARGET_CORE_HOURS = 5.0  # navtrain projection, 8192 anchors
 
 
 def _one_core() -> None:
@@ -81,28 +91,67 @@ def run_scoring_bench(
         scenes.append((os.path.splitext(os.path.basename(p))[0], load_scene_json(p), p))
     for fam in SYNTHETIC_FAMILIES:
         scenes.append((f"synthetic:{fam}", generate_scene(fam, 0, 1).metric, None))
-    print(f"anchors: {path} {anchors.shape} at {interval} s; {len(scenes)} scenes; one core")
-    score_candidates(scenes[0][1], anchors[:64], interval)  # warm-up (imports, caches)
+    from ..simulation.backend import numba_available
+
+    backends = ["numpy"] + (["numba"] if numba_available() else [])
+    print(
+        f"anchors: {path} {anchors.shape} at {interval} s; {len(scenes)} scenes; one core; backends "
+        f"{', '.join(backends)}; load average {os.getloadavg()[0]:.2f} (2 cores shared: figures are noisy)"
+    )
+    t0 = time.perf_counter()
+    score_candidates(scenes[0][1], anchors[:64], interval, backend=backends[-1])  # imports, JIT cache load
+    print(f"first call ({backends[-1]}: imports, kernel cache load or compile): {time.perf_counter() - t0:.2f} s")
+    for b in backends:
+        score_candidates(scenes[0][1], anchors[:64], interval, backend=b)  # warm-up
+    mirrored = anchors * np.array([1.0, -1.0, -1.0])
+    sets = [(len(anchors), anchors), (2 * len(anchors), np.concatenate([anchors, mirrored]))]
+    summary = {}
     rows = []
-    for name, scene, _ in scenes:
-        best = cpu = None
-        for _ in range(repeat):
-            t0, c0 = time.perf_counter(), time.process_time()
-            res = score_candidates(scene, anchors, interval)
-            dt, dc = time.perf_counter() - t0, time.process_time() - c0
-            best = dt if best is None else min(best, dt)
-            cpu = dc if cpu is None else min(cpu, dc)
-        rows.append((name, best, float(np.mean(res.score)), cpu))
-        print(
-            f"  {name:<34} {best:7.3f} s/scene (cpu {cpu:.3f} s)  {len(anchors) / best:9.0f} anchors/s  mean PDMS "
-            f"{rows[-1][2]:.3f}"
-        )
+    for n_anchors, cands in sets:
+        print(f"{n_anchors} anchors per scene (seconds per scene: best wall of {repeat}, cpu)")
+        per = {b: [] for b in backends}
+        for name, scene, _ in scenes:
+            line = f"  {name:<34}"
+            for b in backends:  # side by side, scene by scene
+                best = cpu = None
+                for _ in range(repeat):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    res = score_candidates(scene, cands, interval, backend=b)
+                    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+                    best = dt if best is None else min(best, dt)
+                    cpu = dc if cpu is None else min(cpu, dc)
+                per[b].append((best, cpu, float(np.mean(res.score))))
+                line += f"  {b} {best:6.3f} s (cpu {cpu:.3f})"
+            if len(backends) == 2:
+                line += f"  x{per['numpy'][-1][1] / per['numba'][-1][1]:.1f}"
+            print(line + f"  mean PDMS {per[backends[-1]][-1][2]:.3f}")
+            if n_anchors == len(anchors):
+                rows.append((name, per[backends[-1]][-1][0], per[backends[-1]][-1][2], per[backends[-1]][-1][1]))
+        summary[n_anchors] = {b: np.array([r[1] for r in per[b]]) for b in backends}
     secs = np.array([r[1] for r in rows])
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    cpus = np.array([r[3] for r in rows])
     print(
-        f"mean {secs.mean():.3f} s/scene wall (median {np.median(secs):.3f}; cpu {cpus.mean():.3f} s), "
-        f"{len(anchors) / secs.mean():.0f} anchors/s, peak RSS {peak_mb:.0f} MB"
+        f"mean {secs.mean():.3f} s/scene wall ({backends[-1]}), {len(anchors) / secs.mean():.0f} anchors/s, "
+        f"peak RSS {peak_mb:.0f} MB; load average now {os.getloadavg()[0]:.2f}"
+    )
+    print(f"summary (mean cpu s/scene over {len(scenes)} scenes; projection: {NAVTRAIN_SCENES:,} scenes, one core):")
+    for n_anchors, by in summary.items():
+        parts = [f"{b} {by[b].mean():.3f} s ({by[b].mean() * NAVTRAIN_SCENES / 3600:.1f} core-h)" for b in backends]
+        line = f"  {n_anchors:>6} anchors: " + ", ".join(parts)
+        if len(backends) == 2:
+            line += f", ratio {by['numpy'].mean() / by['numba'].mean():.1f}x"
+        print(line)
+    by = summary[len(anchors)]
+    fast = by[backends[-1]].mean()
+    checks = [
+        (f"<= {TARGET_S_PER_SCENE} s per scene", fast <= TARGET_S_PER_SCENE),
+        (f"<= {TARGET_CORE_HOURS} core-hours", fast * NAVTRAIN_SCENES / 3600 <= TARGET_CORE_HOURS),
+    ]
+    if len(backends) == 2:
+        checks.append((f">= {TARGET_RATIO}x numpy", by["numpy"].mean() / fast >= TARGET_RATIO))
+    print(
+        f"targets at {len(anchors)} anchors ({backends[-1]}): "
+        + "; ".join(f"{k}: {'met' if ok else 'NOT met'}" for k, ok in checks)
     )
     if navsim:
         if not scenes[0][2]:

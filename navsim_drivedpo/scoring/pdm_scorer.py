@@ -190,7 +190,7 @@ def score_candidates(
     parts = []
     for lo in range(0, len(arr), MAX_CHUNK):
         poses = candidates_to_global_states(
-            arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us)
+            arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us), backend
         )
         parts.append(score_proposals(ctx, poses, keep_states=return_states, backend=backend))
     cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("nc", "dac", "ddc", "ttc", "c", "progress_raw")}

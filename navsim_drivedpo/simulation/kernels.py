@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core.extending import intrinsic
 
-from ..common.vehicle import PACIFICA_WHEEL_BASE
+from ..common.vehicle import PACIFICA_WHEEL_BASE, REAR_AXLE_TO_CENTER
 from .kinematic_bicycle import ACCEL_TAU, DT_MODEL, MAX_STEERING, STEERING_TAU
 from .lqr_tracker import (
     CURVATURE_RATE_PENALTY,
@@ -157,4 +159,94 @@ def simulate_loop(
             out[p, t, 6] = 0.0
             out[p, t, 10] = (w_new - omega) / dt
             out[p, t, 8] = steer_rate
+    return out
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """Fused multiply-add (one rounding), as OpenBLAS's small-matrix kernels compute numpy's 3x3 matmul."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def relative_poses(poses: np.ndarray, x0: float, y0: float, c0: float, s0: float):
+    """The entries of :func:`.trajectory_interpolation.relative_to_absolute`'s matrix product used there, for
+    (N, T, 3) ego-frame poses and the origin (x0, y0, cos h0, sin h0): (x, y, m10, m00), each (N, T); the
+    heading is ``arctan2(m10, m00)`` (left to numpy). Each entry is a 3-term dot product accumulated with
+    FMAs in index order, which is what numpy's matmul (OpenBLAS) returns on this machine class; elsewhere the
+    two differ by at most an ulp."""
+    N, T = poses.shape[0], poses.shape[1]
+    x = np.empty((N, T))
+    y = np.empty((N, T))
+    m10 = np.empty((N, T))
+    m00 = np.empty((N, T))
+    for n in range(N):
+        for t in range(T):
+            px, py, h = poses[n, t, 0], poses[n, t, 1], poses[n, t, 2]
+            c, s = math.cos(h), math.sin(h)
+            x[n, t] = _fma(x0, 1.0, _fma(-s0, py, c0 * px))
+            y[n, t] = _fma(y0, 1.0, _fma(c0, py, s0 * px))
+            m10[n, t] = _fma(y0, 0.0, _fma(c0, s, s0 * c))
+            m00[n, t] = _fma(x0, 0.0, _fma(-s0, s, c0 * c))
+    return x, y, m10, m00
+
+
+@njit(inline="always")
+def _round_trip(x, y, h):
+    """:func:`..common.vehicle.footprint_round_trip` of one pose."""
+    c, s = math.cos(h), math.sin(h)
+    cx = x + REAR_AXLE_TO_CENTER * c
+    cy = y + REAR_AXLE_TO_CENTER * s
+    return cx + (-REAR_AXLE_TO_CENTER) * c, cy + (-REAR_AXLE_TO_CENTER) * s
+
+
+@njit(cache=True, nogil=True)
+def knots_to_grid(x, y, h, start, kt, qf, lo, hi):
+    """:func:`.trajectory_interpolation.candidates_to_global_states` after the matrix product: knots (N, T)
+    (global rear axle before the footprint round trip) plus the start pose (3,) as knot 0 at knot times kt
+    (T + 1,) -> (N, Q, 3) states at query times qf (Q,), interpolated between knots lo and hi (Q,) with
+    scipy's linear rule; headings unwrapped (np.unwrap) over the knots and wrapped to [-pi, pi)."""
+    N, T = x.shape
+    K = T + 1
+    Q = qf.shape[0]
+    out = np.empty((N, Q, 3))
+    kx = np.empty(K)
+    ky = np.empty(K)
+    kh = np.empty(K)
+    for n in range(N):
+        kx[0], ky[0], kh[0] = start[0], start[1], start[2]
+        for t in range(T):
+            kx[t + 1], ky[t + 1] = _round_trip(x[n, t], y[n, t], h[n, t])
+        # np.unwrap (period 2 pi, discont pi): corrections accumulated in order
+        acc = 0.0
+        prev = kh[0]
+        for k in range(1, K):
+            cur = h[n, k - 1]
+            dd = cur - prev
+            ddmod = (dd - (-_PI)) % _TWO_PI + (-_PI)
+            if ddmod == -_PI and dd > 0:
+                ddmod = _PI
+            corr = ddmod - dd
+            if abs(dd) < _PI:
+                corr = 0.0
+            acc = acc + corr if k > 1 else corr
+            kh[k] = cur + acc
+            prev = cur
+        for q in range(Q):
+            a, b = lo[q], hi[q]
+            dt = kt[b] - kt[a]
+            u = qf[q] - kt[a]
+            xi = (kx[b] - kx[a]) / dt * u + kx[a]
+            yi = (ky[b] - ky[a]) / dt * u + ky[a]
+            hv = (kh[b] - kh[a]) / dt * u + kh[a]
+            hv = (hv + _PI) % _TWO_PI - _PI
+            out[n, q, 0], out[n, q, 1] = _round_trip(xi, yi, hv)
+            out[n, q, 2] = hv
     return out

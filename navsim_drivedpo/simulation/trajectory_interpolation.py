@@ -70,20 +70,31 @@ def ego_start_pose(rear_axle: np.ndarray) -> np.ndarray:
 
 
 def candidates_to_global_states(
-    candidates: np.ndarray, interval_s: float, ego_rear_axle: np.ndarray, start_us: int
+    candidates: np.ndarray, interval_s: float, ego_rear_axle: np.ndarray, start_us: int, backend: str = "numpy"
 ) -> np.ndarray:
     """(N, T, 3) ego-frame candidate poses at ``interval_s`` (first pose at t = interval_s) -> (N, 41, 3) global.
 
-    The current ego state (time ``start_us``) is prepended as knot 0, as NAVSIM does.
+    The current ego state (time ``start_us``) is prepended as knot 0, as NAVSIM does. ``backend`` "numba": the
+    same steps in two compiled kernels (:func:`.kernels.relative_poses`, :func:`.kernels.knots_to_grid`).
     """
     n, T, _ = candidates.shape
     start = ego_start_pose(ego_rear_axle)
-    absolute = relative_to_absolute(candidates.astype(np.float64), start)
     start_s = start_us * 1e-6
     offsets = np.arange(0.0, T * interval_s, interval_s) + interval_s
     # float32-style drift of arange can produce T+1 values; NAVSIM zips with the poses, so keep T
     offsets = (offsets + start_s)[:T]
     knot_us = np.concatenate([[start_us], [int(t * 1e6) for t in offsets]]).astype(np.int64)
+    if backend == "numba":
+        from .kernels import knots_to_grid, relative_poses
+
+        x0, y0, h0 = start
+        poses = np.ascontiguousarray(candidates, dtype=np.float64)
+        gx, gy, m10, m00 = relative_poses(poses, float(x0), float(y0), float(np.cos(h0)), float(np.sin(h0)))
+        kt = knot_us.astype(np.float64)
+        qf = np.clip(_query_times_us(start_us), knot_us[0], knot_us[-1]).astype(np.float64)
+        j = np.clip(np.searchsorted(kt, qf, side="left"), 1, len(kt) - 1)
+        return knots_to_grid(gx, gy, np.arctan2(m10, m00), start, kt, qf, j - 1, j)
+    absolute = relative_to_absolute(candidates.astype(np.float64), start)
     kx, ky = footprint_round_trip(absolute[..., 0], absolute[..., 1], absolute[..., 2])
     x = np.concatenate([np.full((n, 1), start[0]), kx], axis=1)
     y = np.concatenate([np.full((n, 1), start[1]), ky], axis=1)

@@ -105,6 +105,19 @@ def test_simulation_kernel_agrees_with_stopping_and_saturated_steering():
             assert np.abs(a[100:150, :, 7]).max() == pytest.approx(np.pi / 3)  # the steering clip is exercised
 
 
+@pytest.mark.parametrize("interval,stride", [(0.1, 1), (0.5, 5)])
+def test_global_states_kernels_agree(interval, stride):
+    """Stage A (ego frame -> 41 global states): the compiled kernels against the numpy path on every scene."""
+    for path in SCENES:
+        scene = load_scene_json(path)
+        cands = random_anchors(800, 4)[:, stride - 1 :: stride]
+        args = (cands, interval, scene.ego.rear_axle, int(scene.ego.time_us))
+        a = candidates_to_global_states(*args)
+        b = candidates_to_global_states(*args, backend="numba")
+        assert a.shape == b.shape == (800, 41, 3)
+        assert np.abs(a - b).max() <= 1e-9, os.path.basename(path)
+
+
 def test_locate_points_is_shapely_line_locate_point():
     from navsim_drivedpo.scoring.kernels import locate_points
 
