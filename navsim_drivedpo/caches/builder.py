@@ -269,8 +269,11 @@ class _Context:
 _WORKER_CTX: Optional[_Context] = None
 
 
-def _worker_init(source_spec, scorer_spec, poses, interval_s) -> None:
+def _worker_init(source_spec, scorer_spec, poses, interval_s, owner_pid=None) -> None:
     global _WORKER_CTX
+    from ..common.processes import die_with_parent
+
+    die_with_parent(owner_pid)  # a killed build (kill -9 of the building process alone) leaves no workers behind
     _WORKER_CTX = _Context(source_spec, scorer_spec, poses, interval_s)
 
 
@@ -391,13 +394,10 @@ class CacheWriter:
         self.close()
 
     def _clean_tmp(self) -> None:
+        from ..common.atomic import remove_temp_files
+
         for d in (self.dir, os.path.join(self.dir, SHARD_DIR)):
-            for n in os.listdir(d):
-                if n.startswith(TMP_PREFIX):
-                    try:
-                        os.unlink(os.path.join(d, n))
-                    except OSError:
-                        pass
+            remove_temp_files(d)
 
     def is_done(self, sid: int) -> bool:
         """Recorded, without failed scenes, its file has the recorded size, and (``scenes`` sources) it was scored
@@ -716,7 +716,8 @@ def _build_into(
             ctx = _Context(source.spec, scorer_spec, a.poses, a.interval_s)
             results = _run_serial(ctx, tasks)
         else:
-            results = _run_pool(workers, start_method, (source.spec, scorer_spec, a.poses, a.interval_s), tasks)
+            init = (source.spec, scorer_spec, a.poses, a.interval_s, os.getpid())
+            results = _run_pool(workers, start_method, init, tasks)
         from tqdm import tqdm
 
         done_before = len(tokens) - len(tasks)

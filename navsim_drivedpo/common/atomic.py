@@ -9,7 +9,9 @@ inside the write leaves no temporary file behind.
 * :func:`atomic_write_bytes` / :func:`atomic_write_text` / :func:`atomic_write_json`;
 * :func:`atomic_save_npz` (``np.savez``) and :func:`atomic_write_with` (any ``writer(fh)``, e.g.
   ``lambda fh: torch.save(obj, fh)``);
-* :func:`fsync_dir`, :func:`file_mode`.
+* :func:`fsync_dir`, :func:`file_mode`;
+* :func:`remove_temp_files` -- the temporary files an interrupted write left behind (a ``kill -9`` during a
+  checkpoint save runs no cleanup), removed on the next start by the one writer of that folder.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import contextlib
 import json
 import os
 import tempfile
-from typing import IO, Any, Callable, Iterator
+from typing import IO, Any, Callable, Iterator, List
 
 __all__ = [
     "TMP_PREFIX",
@@ -30,6 +32,7 @@ __all__ = [
     "atomic_write_with",
     "fsync_dir",
     "file_mode",
+    "remove_temp_files",
 ]
 
 #: prefix of the temporary files (a cache build / scan may recognise and remove leftovers by it)
@@ -117,3 +120,23 @@ def atomic_save_npz(path: str, **arrays: Any) -> None:
     import numpy as np
 
     atomic_write_with(path, lambda fh: np.savez(fh, **arrays))
+
+
+def remove_temp_files(directory: str) -> List[str]:
+    """Remove the temporary files of interrupted atomic writes (names starting with :data:`TMP_PREFIX`) directly
+    in ``directory``; returns their paths. Call it where no other writer is active (a locked run directory, a
+    cache under its build lock): a live writer's temporary file would go too."""
+    removed: List[str] = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for n in sorted(names):
+        p = os.path.join(directory, n)
+        if n.startswith(TMP_PREFIX) and os.path.isfile(p) and not os.path.islink(p):
+            try:
+                os.unlink(p)
+                removed.append(p)
+            except OSError:
+                pass
+    return removed

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from ..agent.config_loading import shipped_agent_yaml
-from ..common.atomic import atomic_write_text, atomic_write_with
+from ..common.atomic import atomic_write_text, atomic_write_with, remove_temp_files
 
 STAGES = ("distill", "dpo")
 
@@ -417,6 +417,7 @@ def train_stage(
     loss_name = loss_override or stage
     out = os.path.join(cfg.out, loss_name)
     os.makedirs(out, exist_ok=True)
+    remove_temp_files(out)  # of a checkpoint save interrupted by a kill: never completed, never read
     init_from = st.init_from
     if stage == "dpo" and init_from is None:
         init_from = os.path.join(cfg.out, "distill", "policy.pt")

@@ -11,29 +11,23 @@ import shutil
 import numpy as np
 import pytest
 
-from navsim_drivedpo.anchors.vocabulary import shipped_vocabulary_path
 from navsim_drivedpo.caches import CacheCorruptError, CacheError, CacheStaleError, PDMSCache, build_cache, open_verified
 from navsim_drivedpo.caches.format import SCENE_HASHES
 from navsim_drivedpo.caches.verify import verify_cache
 from navsim_drivedpo.cli.main import main
 from navsim_drivedpo.scenes.io import list_scene_files, load_scene, save_scene
-from navsim_drivedpo.synthetic.generator import generate_suite
 
-FAKE = "navsim_drivedpo.caches.testing:fake_score_candidates"
+from relhelpers import suite_and_anchors
 
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     """6 synthetic scenes, 64 anchors of the shipped vocabulary, a real-scorer cache (shards of 2 scenes)."""
-    d = tmp_path_factory.mktemp("trust")
-    scenes = str(d / "scenes")
-    generate_suite(scenes, 6, seed=3, progress=False)
-    anchors = str(d / "anchors.npy")
-    np.save(anchors, np.load(shipped_vocabulary_path())[::4])
-    cache = str(d / "cache")
-    rep = build_cache(cache, anchors, scenes_dir=scenes, shard_size=2, progress=False)
+    e = suite_and_anchors(tmp_path_factory.mktemp("trust"), 6)
+    e["cache"] = str(e["dir"] / "cache")
+    rep = build_cache(e["cache"], e["anchors"], scenes_dir=e["scenes"], shard_size=2, progress=False)
     assert rep.ok and rep.num_shards == 3
-    return {"dir": d, "scenes": scenes, "anchors": anchors, "cache": cache}
+    return e
 
 
 def _copy(src, dst):
