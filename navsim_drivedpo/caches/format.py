@@ -73,6 +73,8 @@ LAYOUT: Dict[str, Any] = {
 }
 
 INTERVALS = {40: 0.1, 8: 0.5}  # poses per anchor -> seconds between poses
+#: the largest anchor file read (8192 x 40 x 3 float64 is 7.9 MB)
+MAX_ANCHOR_FILE_BYTES = 1 << 30
 
 
 class CacheError(ValueError):
@@ -153,12 +155,13 @@ def check_cache_vocabulary(cache_dir: str, vocab: Any, vocab_source: Optional[st
 
 def load_anchors(path: str) -> Anchors:
     """Read and validate an anchor ``.npy`` (no pickle). Errors name the file."""
+    from ..common.bounded_io import load_npy
+
     if not os.path.isfile(path):
         raise CacheError(f"{path}: anchor vocabulary file not found")
-    try:
-        a = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise CacheError(f"{path}: not a readable .npy anchor vocabulary ({e})") from None
+    a = load_npy(
+        path, MAX_ANCHOR_FILE_BYTES, lambda r: CacheError(f"{path}: not a readable .npy anchor vocabulary ({r})")
+    )
     if not isinstance(a, np.ndarray):
         raise CacheError(f"{path}: expected a single .npy array, got an archive")
     return check_anchor_array(a, path)

@@ -10,6 +10,7 @@ other global (``os.system``, ``builtins.eval``, torch, …) before anything is e
 from __future__ import annotations
 
 import io
+import os
 import pickle
 from typing import Any, Dict
 
@@ -85,11 +86,13 @@ def restricted_load(path: str) -> Any:
 
     Raises :class:`UnsafePickleError` (a global outside the allow-list) or :class:`CacheError` (missing or unreadable
     file)."""
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise CacheError(f"{path}: score pickle not found") from None
+    from ..common.bounded_io import read_regular_file
+    from ..common.safe_pickle import MAX_PICKLE_BYTES
+
+    if not os.path.lexists(path):
+        raise CacheError(f"{path}: score pickle not found")
+    # a regular file of bounded size only: a FIFO never hangs, /dev/zero is never read
+    raw = read_regular_file(path, MAX_PICKLE_BYTES, lambda reason: UnsafePickleError(f"{path}: {reason}"))
     try:
         return RestrictedUnpickler(io.BytesIO(raw), path).load()
     except UnsafePickleError:

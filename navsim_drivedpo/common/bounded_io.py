@@ -12,7 +12,7 @@ import os
 import stat
 from typing import Callable, Optional
 
-__all__ = ["read_regular_file", "check_regular_file"]
+__all__ = ["read_regular_file", "check_regular_file", "check_npy_header", "load_npy"]
 
 
 def _default_error(path: str) -> Callable[[str], Exception]:
@@ -95,3 +95,21 @@ def check_npy_header(fh, total_size: int, error: Callable[[str], Exception]) -> 
             f"{total_size - offset} bytes of data"
         )
     return tuple(shape), dtype
+
+
+def load_npy(path: str, max_bytes: int, error: Callable[[str], Exception]):
+    """One array from a ``.npy`` file, read boundedly: a regular file of at most ``max_bytes``
+    (:func:`read_regular_file`), not empty, whose header matches its size (:func:`check_npy_header`), loaded
+    without pickle; ``error(reason)`` raised otherwise."""
+    import io
+
+    import numpy as np
+
+    raw = read_regular_file(path, max_bytes, error)
+    if not raw:
+        raise error("empty file")
+    check_npy_header(io.BytesIO(raw), len(raw), error)
+    try:
+        return np.load(io.BytesIO(raw), allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise error(str(e)) from None

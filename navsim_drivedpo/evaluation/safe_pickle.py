@@ -129,5 +129,9 @@ def safe_loads(data: bytes) -> Any:
 
 
 def safe_load(path: str) -> Any:
-    with open(path, "rb") as fh:
-        return _unpickler(fh).load()
+    """A submission pickle from a regular file of bounded size (a FIFO without a writer would hang ``open``)."""
+    from ..common.bounded_io import read_regular_file
+    from ..common.safe_pickle import MAX_PICKLE_BYTES
+
+    data = read_regular_file(path, MAX_PICKLE_BYTES, lambda reason: UnsafePickleError(f"{path}: {reason}"))
+    return safe_loads(data)

@@ -15,23 +15,9 @@ MAX_CANDIDATES_BYTES = 1 << 30
 def load_candidates(path: str):
     """An (N, T, 3) candidate array from a single ``.npy`` file (no pickles): a regular file of at most
     :data:`MAX_CANDIDATES_BYTES` whose npy header matches its size (checked before the array is allocated)."""
-    import io
+    from ..common.bounded_io import load_npy
 
-    import numpy as np
-
-    from ..common.bounded_io import check_npy_header, read_regular_file
-
-    def fail(reason: str) -> ValueError:
-        return ValueError(f"{path}: cannot read candidates ({reason})")
-
-    raw = read_regular_file(path, MAX_CANDIDATES_BYTES, fail)
-    if not raw:
-        raise fail("empty file")
-    check_npy_header(io.BytesIO(raw), len(raw), fail)
-    try:
-        arr = np.load(io.BytesIO(raw), allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
-        raise fail(str(e)) from None
+    arr = load_npy(path, MAX_CANDIDATES_BYTES, lambda reason: ValueError(f"{path}: cannot read candidates ({reason})"))
     if not hasattr(arr, "shape"):
         raise ValueError(f"{path}: expected a single .npy array of shape (N, T, 3)")
     return arr

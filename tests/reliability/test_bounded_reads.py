@@ -85,3 +85,44 @@ def test_only_regular_files_are_read(tmp_path):
         os.close(fd)
     with pytest.raises(UnsafePickleError, match="not a regular file"):
         safe_load("/dev/zero")
+
+
+def test_a_fifo_without_a_writer_and_dev_zero_never_hang(tmp_path):
+    """`submit --check` (evaluation.safe_pickle.safe_load) and `cache import-gtrs` (caches.gtrs.restricted_load)
+    on a FIFO nobody writes to (a plain open() would block forever) and on /dev/zero: refused at once, in a child
+    with a timeout so that a regression fails instead of hanging the suite."""
+    fifo = tmp_path / "fifo.pkl"
+    os.mkfifo(fifo)
+    code = textwrap.dedent(f"""
+        from navsim_drivedpo.caches.gtrs import restricted_load
+        from navsim_drivedpo.common.safe_pickle import UnsafePickleError
+        from navsim_drivedpo.evaluation.safe_pickle import safe_load
+        for load in (safe_load, restricted_load):
+            for path in ({str(fifo)!r}, "/dev/zero"):
+                try:
+                    load(path)
+                except UnsafePickleError as e:
+                    assert "not a regular file" in str(e) and path in str(e), e
+                else:
+                    raise SystemExit("read " + path)
+        print("ok")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stdout + r.stderr
+
+
+def test_an_npy_whose_header_claims_gigabytes_is_refused(tmp_path, capsys):
+    """An anchor vocabulary (or candidates) file of 150 bytes whose npy header claims an (10**9, 40, 3) float64
+    array: numpy would allocate the 960 GB from the header; refused by the header check, one line, exit 2."""
+    from navsim_drivedpo.caches.format import CacheError, load_anchors
+    from navsim_drivedpo.cli.main import main
+
+    lie = tmp_path / "lie.npy"
+    hdr = b"{'descr': '<f8', 'fortran_order': False, 'shape': (1000000000, 40, 3), }"
+    lie.write_bytes(b"\x93NUMPY\x01\x00v\x00" + hdr.ljust(117) + b"\n" + bytes(24))
+    with pytest.raises(CacheError, match="npy header claims shape"):
+        load_anchors(str(lie))
+    rc = main(["cache", "build", "--anchors", str(lie), "--out", str(tmp_path / "c"), "--scenes", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "npy header claims" in err, err
+    assert not (tmp_path / "c").exists()
