@@ -20,8 +20,18 @@ def summarize(directory: str) -> List[Dict]:
     if not os.path.exists(mpath) and not list_scene_files(directory):
         raise ValueError(f"{directory}: no scene files (*.scene.npz) and no {MANIFEST_NAME}")
     if os.path.exists(mpath):
-        with open(mpath) as fh:
-            entries = json.load(fh)["scenes"]
+        from ..common.bounded_io import read_regular_file
+
+        try:
+            entries = json.loads(read_regular_file(mpath, 1 << 30).decode("utf-8"))["scenes"]
+            if not isinstance(entries, list) or not all(
+                isinstance(e, dict) and isinstance(e.get("bytes"), int) and "family" in e and "split" in e
+                for e in entries
+            ):
+                raise TypeError("'scenes' must be a list of {family, split, bytes, ...} entries")
+        except (ValueError, KeyError, TypeError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            why = f"missing key {e}" if isinstance(e, KeyError) else str(e)
+            raise ValueError(f"{mpath}: not a valid suite manifest ({why})") from None
         for e in entries:
             r = rows[(e["family"], e["split"])]
             r["count"] += 1

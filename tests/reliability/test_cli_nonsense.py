@@ -60,6 +60,10 @@ def test_scenes_show_of_nothing_is_an_error(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
     assert main(["scenes", "show", str(tmp_path / "f")]) == 2
     _one_line(capsys, "not a directory")
+    for bad in ("{", '{"scenes": 3}', '{"other": []}'):
+        (tmp_path / "manifest.json").write_text(bad)
+        assert main(["scenes", "show", str(tmp_path)]) == 2
+        _one_line(capsys, "manifest.json", "not a valid suite manifest")
 
 
 def _gen(out, n, seed, *extra):
