@@ -224,18 +224,19 @@ def no_at_fault_collisions(ctx: ScoringContext, states, coords, multiple, non_dr
     st = states[c, t]
     speed = np.hypot(st[:, 3], st[:, 4])
     ego_stopped = speed <= STOPPED_SPEED
-    track_polys, centroid = ctx.track_geometry(o, t)
-    behind = _relative_angle(st[:, :3], centroid) > BEHIND
-    bumper = shapely.linestrings(np.stack([coords[c, t, 0], coords[c, t, 3]], axis=1))
-    front = shapely.intersects(bumper, track_polys)
     stopped_track = objs.stopped[o]
-    # priority chain: stopped ego, stopped track, rear, front, lateral
-    is_stopped_track = ~ego_stopped & stopped_track
-    active = ~ego_stopped & ~stopped_track
-    # active & behind: ACTIVE_REAR (never at fault)
-    is_front = active & ~behind & front
-    is_lateral = active & ~behind & ~front
-    at_fault = is_front | is_stopped_track | (is_lateral & (multiple[c, t] | non_drivable[c, t]))
+    # priority chain: stopped ego (never at fault), stopped track (at fault), then for the active pairs only
+    # (so only they need box geometry): rear (never at fault), front (at fault), lateral (at fault when the
+    # ego is in multiple lanes or off the drivable area)
+    at_fault = ~ego_stopped & stopped_track
+    active = np.flatnonzero(~ego_stopped & ~stopped_track)
+    if len(active):
+        ca, ta, oa = c[active], t[active], o[active]
+        track_polys, centroid = ctx.track_geometry(oa, ta)
+        behind = _relative_angle(st[active, :3], centroid) > BEHIND
+        bumper = shapely.linestrings(np.stack([coords[ca, ta, 0], coords[ca, ta, 3]], axis=1))
+        front = shapely.intersects(bumper, track_polys)
+        at_fault[active] = ~behind & (front | (multiple[ca, ta] | non_drivable[ca, ta]))
     np.minimum.at(nc, c[at_fault], objs.penalty[o[at_fault]])
     return nc
 

@@ -61,3 +61,23 @@ def test_comfort_checks_equal_direct_scipy_filtering():
     )
     assert want.any() and not want.all()  # the series exercise both outcomes
     np.testing.assert_array_equal(got, want)
+
+
+def test_scoring_imports_no_scipy_signal():
+    """``drivedpo score`` start-up: scoring (comfort included) must not import scipy.signal (seconds here)."""
+    import os
+    import subprocess
+    import sys
+
+    scene = os.path.join(os.path.dirname(__file__), "..", "fixtures", "scenes_json", "straight_3lane_lead.json")
+    code = (
+        "import sys, numpy as np\n"
+        "from navsim_drivedpo.scenes.scene_json import load_scene_json\n"
+        "from navsim_drivedpo.scoring import score_candidates\n"
+        f"r = score_candidates(load_scene_json({scene!r}), np.zeros((3, 8, 3)), 0.5)\n"
+        "assert r.c.shape == (3,)\n"
+        "print(sorted(m for m in sys.modules if m.startswith('scipy.signal')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
