@@ -139,16 +139,24 @@ def _check_depth(path: str, text: str) -> None:
 
 
 def _polygon(path, p, where) -> np.ndarray:
-    """A map polygon's exterior: >= 3 finite points within :data:`MAX_COORD`, a valid polygon of positive area."""
+    """A map polygon's exterior: >= 3 finite points within :data:`MAX_COORD`."""
+    return _array(path, _get(path, p, "exterior", list, where), f"{where}exterior", 2, 3, (MAX_COORD, MAX_COORD))
+
+
+def _check_degenerate(path, raw: List[RawMapObject], fields: List[str], center, radius: float) -> None:
+    """Refuse a zero-area map polygon within the map square, as the scorer would refuse the scene (under the
+    candidates' name, at score time); one outside the square is dropped by the map builder, as NAVSIM drops it.
+    Self-intersecting polygons are kept: NAVSIM scores them, and so does the scorer."""
     import shapely
 
-    ext = _array(path, _get(path, p, "exterior", list, where), f"{where}exterior", 2, 3, (MAX_COORD, MAX_COORD))
-    poly = shapely.Polygon(ext)
-    if not (poly.area > 0.0):
-        raise SceneFormatError(path, f"{where}exterior", "degenerate polygon (zero area)")
-    if not poly.is_valid:
-        raise SceneFormatError(path, f"{where}exterior", f"invalid polygon ({shapely.is_valid_reason(poly)})")
-    return ext
+    flat = [(o, f) for o, f in zip(raw, fields) if not (shapely.Polygon(o.exterior).area > 0.0)]
+    if not flat:
+        return
+    cx, cy = float(center[0]), float(center[1])
+    box = shapely.box(cx - radius, cy - radius, cx + radius, cy + radius)
+    for o, f in flat:
+        if shapely.intersects(shapely.Polygon(o.exterior), box):
+            raise SceneFormatError(path, f, "degenerate polygon (zero area) within the map radius")
 
 
 def _tracked_object(path, o, where):
@@ -228,6 +236,7 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
     if radius <= 0:
         raise SceneFormatError(path, "map.radius", f"must be > 0, got {radius}")
     raw: List[RawMapObject] = []
+    raw_fields: List[str] = []
     for i, p in enumerate(_get(path, mp, "polygons", list, "map.")):
         where = f"map.polygons[{i}]."
         layer = _get(path, p, "layer", str, where)
@@ -236,6 +245,7 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         ptoken = _get(path, p, "token", str, where)
         rb = _get(path, p, "roadblock_id", str, where, optional=True, default="")
         raw.append(RawMapObject(ptoken, layer, _polygon(path, p, where), rb))
+        raw_fields.append(f"{where}exterior")
     route = _get(path, d, "route", dict, "")
     lane_ids = _str_list(path, _get(path, route, "lane_ids", list, "route."), "route.lane_ids")
     rb_ids = _str_list(
@@ -291,8 +301,9 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         41,
         [col_bounds.get(c, MAX_ACCEL) for c in cols],
     )
-    # -- everything is checked: compute
     center = rear[:2] + REAR_AXLE_TO_CENTER * np.array([math.cos(rear[2]), math.sin(rear[2])])
+    _check_degenerate(path, raw, raw_fields, center, radius)
+    # -- everything is checked: compute
     dmap = build_drivable_map(raw, center, radius)
     objects = interpolate_observation(sel, np.arange(11) * 0.5)
     ref = np.zeros((len(states), 8))

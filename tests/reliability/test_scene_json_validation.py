@@ -30,6 +30,11 @@ def _known_polygon(d):
     return next(i for i, p in enumerate(d["map"]["polygons"]) if p["layer"] == "ROADBLOCK")
 
 
+def _near_ego(d, ring):
+    x, y = d["ego"]["rear_axle"]["x"], d["ego"]["rear_axle"]["y"]
+    return [[x + a, y + b] for a, b in ring]
+
+
 def _set(d, path, value):
     *head, last = path
     for k in head:
@@ -110,15 +115,9 @@ CASES = [
     ("exterior_bool", lambda d: _set(d, ["centerline", 0, 0], True), "centerline[0][0]", "number"),
     (
         "degenerate_polygon",
-        lambda d: _set(d, ["map", "polygons", _known_polygon(d), "exterior"], [[0, 0], [1, 1], [2, 2]]),
+        lambda d: _set(d, ["map", "polygons", _known_polygon(d), "exterior"], _near_ego(d, [[0, 0], [1, 1], [2, 2]])),
         "exterior",
         "degenerate",
-    ),
-    (
-        "self_intersecting_polygon",
-        lambda d: _set(d, ["map", "polygons", _known_polygon(d), "exterior"], [[0, 0], [4, 3], [4, 0], [0, 1]]),
-        "exterior",
-        "invalid polygon",
     ),
     (
         "duplicate_reference_columns",
@@ -222,3 +221,26 @@ def test_empty_and_bogus_candidates_files(tmp_path, capsys):
         )
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1 and str(f) in err and why in err, err
+
+
+def test_polygons_the_scorer_accepts_import_and_far_degenerate_ones_are_dropped(doc):
+    """A self-intersecting polygon (the synthetic suite has them; NAVSIM scores them) imports; a zero-area one
+    outside the map square is dropped like NAVSIM drops it, inside it is refused (test above)."""
+    d = copy.deepcopy(doc)
+    i = _known_polygon(d)
+    d["map"]["polygons"][i]["exterior"] = _near_ego(d, [[0, 0], [4, 3], [4, 0], [0, 1]])
+    assert d["map"]["polygons"][i]["token"] in scene_from_json_dict(d, "a.json").map.tokens
+    d["map"]["polygons"][i]["exterior"] = _near_ego(d, [[5000, 0], [5001, 1], [5002, 2]])
+    assert d["map"]["polygons"][i]["token"] not in scene_from_json_dict(d, "a.json").map.tokens
+
+
+def test_every_exported_synthetic_scene_imports(tmp_path):
+    """Export then import: the importer's checks refuse none of the project's own scenes (one per family)."""
+    from navsim_drivedpo.scenes.scene_json import scene_to_json_dict
+    from navsim_drivedpo.synthetic.generator import FAMILIES, generate_scene
+
+    for k, fam in enumerate(FAMILIES):
+        for i in range(3):
+            m = generate_scene(fam, 0, k + len(FAMILIES) * i).metric
+            back = scene_from_json_dict(json.loads(json.dumps(scene_to_json_dict(m))), f"{fam}.json")
+            assert back.map.tokens == m.map.tokens and back.token == m.token
