@@ -23,6 +23,7 @@ from ..common import dataclasses as nd
 from ..common.atomic import atomic_open
 from ..common.bounded_io import check_npy_header, read_regular_file
 from ..common.errors import SceneFormatError
+from .limits import MAX_ACCEL, MAX_COORD, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
 from .metric_scene import MAP_LAYERS, NUM_OBS_STEPS, OBJECT_TYPES, EgoState, MapPolygons, MetricScene, TrackedObjects
 
 FORMAT_NAME = "drivedpo-scene"
@@ -264,6 +265,14 @@ def _check_members(path: Optional[str], header: Dict[str, Any], arrays: Dict[str
         raise SceneFormatError(path, key, "unknown member (the header does not list it)")
 
 
+def _bounded(path, name: str, a: np.ndarray, limit: float, cols=None) -> None:
+    """Refuse |values| (of the last-axis columns ``cols``) above ``limit`` (scenes/limits.py)."""
+    v = a if cols is None else a[..., cols]
+    if v.size and float(np.max(np.abs(v))) > limit:
+        bad = np.argwhere(np.abs(v) > limit)[0]
+        raise SceneFormatError(path, name, f"value beyond +-{limit:g} at index {tuple(int(i) for i in bad)}")
+
+
 def _need(path, arrays, name, kind, shape, finite=True) -> np.ndarray:
     if name not in arrays:
         raise SceneFormatError(path, name, "missing")
@@ -313,9 +322,13 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
         ("extra", dict),
     ):
         _hfield(path, m, k, t, "metric.")
-    _need(path, arrays, "ego_rear_axle", "f", (3,))
-    _need(path, arrays, "ego_velocity", "f", (2,))
-    _need(path, arrays, "ego_acceleration", "f", (2,))
+    _bounded(path, "ego_rear_axle", _need(path, arrays, "ego_rear_axle", "f", (3,)), MAX_COORD)
+    _bounded(path, "ego_velocity", _need(path, arrays, "ego_velocity", "f", (2,)), MAX_SPEED)
+    _bounded(path, "ego_acceleration", _need(path, arrays, "ego_acceleration", "f", (2,)), MAX_ACCEL)
+    if not 0 <= m["ego_time_us"] <= MAX_TIME_US:
+        raise SceneFormatError(path, "metric.ego_time_us", f"{m['ego_time_us']} outside [0, {MAX_TIME_US}]")
+    if not 0 < m["map_radius"] <= MAX_RADIUS:  # (NaN fails too)
+        raise SceneFormatError(path, "metric.map_radius", f"{m['map_radius']} outside (0, {MAX_RADIUS:g}]")
     P = len(m["map_tokens"])
     if len(m["map_layers"]) != P or len(m["map_roadblock_ids"]) != P:
         raise SceneFormatError(path, "metric.map_layers", f"{len(m['map_layers'])} layers for {P} map tokens")
@@ -325,10 +338,12 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
                 path, f"metric.map_layers[{i}]", f"unknown layer '{layer}' (expected one of {MAP_LAYERS})"
             )
     coords = _need(path, arrays, "map_coords", "f", (None, 2))
+    _bounded(path, "map_coords", coords, MAX_COORD)
     offs = _need(path, arrays, "map_offsets", "i", (P + 1,))
     if offs[0] != 0 or offs[-1] != len(coords) or np.any(np.diff(offs) < 3):
         raise SceneFormatError(path, "map_offsets", "inconsistent ring offsets (each polygon needs >= 3 points)")
     cl = _need(path, arrays, "centerline", "f", (None, 3))
+    _bounded(path, "centerline", cl, MAX_COORD, [0, 1])
     if len(cl) < 2:
         raise SceneFormatError(path, "centerline", f"needs >= 2 poses, has {len(cl)}")
     O = len(m["obj_tokens"])
@@ -338,9 +353,10 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
         if t not in OBJECT_TYPES:
             raise SceneFormatError(path, f"metric.obj_types[{i}]", f"unknown object type '{t}'")
     _need(path, arrays, "obj_present", "b", (O, NUM_OBS_STEPS))
-    _need(path, arrays, "obj_poses", "f", (O, NUM_OBS_STEPS, 3))
-    _need(path, arrays, "obj_velocities", "f", (O, NUM_OBS_STEPS, 2))
+    _bounded(path, "obj_poses", _need(path, arrays, "obj_poses", "f", (O, NUM_OBS_STEPS, 3)), MAX_COORD, [0, 1])
+    _bounded(path, "obj_velocities", _need(path, arrays, "obj_velocities", "f", (O, NUM_OBS_STEPS, 2)), MAX_SPEED)
     sizes = _need(path, arrays, "obj_sizes", "f", (O, 3))
+    _bounded(path, "obj_sizes", sizes, MAX_SIZE)
     if np.any(sizes[:, :2] <= 0):
         raise SceneFormatError(path, "obj_sizes", "object length and width must be > 0")
     if len(m["red_light_lane_connectors"]) != NUM_OBS_STEPS:
@@ -350,6 +366,7 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
             f"needs {NUM_OBS_STEPS} steps, has {len(m['red_light_lane_connectors'])}",
         )
     ref = _need(path, arrays, "reference", "f", (None, 8))
+    _bounded(path, "reference", ref, MAX_COORD, [0, 1])
     if len(ref) < 41:
         raise SceneFormatError(path, "reference", f"needs >= 41 states (4 s at 10 Hz), has {len(ref)}")
     _need(path, arrays, "human_trajectory", "f", (8, 3))

@@ -26,6 +26,7 @@ from ..common.vehicle import (
     PACIFICA_WIDTH,
     REAR_AXLE_TO_CENTER,
 )
+from .limits import MAX_ACCEL, MAX_COORD, MAX_HEADING, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
 from .map_builder import KNOWN_RAW_LAYERS, RawMapObject, build_drivable_map
 from .metric_scene import NUM_OBS_STEPS, OBJECT_TYPES, REFERENCE_COLUMNS, EgoState, MetricScene
 from .observation import GlobalBox, interpolate_observation
@@ -37,14 +38,7 @@ FORMAT = "pdm-scene/1"
 MAX_JSON_BYTES = 512 << 20
 #: the deepest nesting of arrays / objects (the format itself needs 6: map.polygons[i].exterior[j])
 MAX_JSON_DEPTH = 32
-#: bounds of the values (far beyond any real scene; they keep shapely / GEOS and the time arithmetic exact)
-MAX_COORD = 1e8  # |x|, |y| in metres (UTM northings are < 1e7)
-MAX_HEADING = 1e4  # |heading| in radians (normalised on import where NAVSIM does)
-MAX_SPEED = 1e3  # |vx|, |vy| in m/s
-MAX_ACCEL = 1e4  # |ax|, |ay| in m/s^2
-MAX_SIZE = 1e3  # object length / width / height in metres
-MAX_RADIUS = 1e5  # map.radius in metres (NAVSIM: 100)
-MAX_TIME_US = 10**18  # ego.time_us (int64 microseconds, with room for the 5 s horizon)
+#: bounds of the values: scenes/limits.py (shared with the scene file reader)
 MAX_STEPS_PER_HALF_SECOND = 1000  # tracked_objects.interval_s >= 0.5 ms
 
 

@@ -190,3 +190,30 @@ def test_object_arrays_and_duplicates_are_refused(scene_file, tmp_path):
 def test_cli_scenes_export_json_refuses_the_bomb_in_one_line(bomb, tmp_path, capsys):
     assert main(["scenes", "export-json", bomb, "--out", str(tmp_path / "x.json")]) == 2
     _one_line(capsys, "map_coords", "refused before decompressing")
+
+
+@pytest.mark.parametrize(
+    "member,value,field",
+    [("map_coords", 1e300, "map_coords"), ("obj_poses", -1e300, "obj_poses"), ("obj_sizes", 1e9, "obj_sizes")],
+)
+def test_out_of_range_values_in_a_scene_file_are_refused(scene_file, tmp_path, capsys, member, value, field):
+    """1e300 coordinates in a .npz scene (finite, so the finiteness check passes): refused on load naming the
+    member (was: GEOSException at score time), `drivedpo score` one line, exit 2."""
+    import io
+
+    dst = str(tmp_path / "big.scene.npz")
+    with zipfile.ZipFile(dst, "w") as zf:
+        for n, b in _members(scene_file):
+            if n == member + ".npy":
+                a = np.load(io.BytesIO(b))
+                a.reshape(-1)[0] = value
+                buf = io.BytesIO()
+                np.save(buf, a)
+                b = buf.getvalue()
+            zf.writestr(n, b)
+    with pytest.raises(SceneFormatError, match="beyond") as e:
+        load_scene(dst)
+    assert e.value.field == field
+    rc = main(["score", "--scene", dst, "--candidates", CANDS, "--interval", "0.5", "--out", str(tmp_path / "o.npz")])
+    assert rc == 2
+    _one_line(capsys, field, "beyond")
