@@ -266,16 +266,16 @@ def dumps_json(obj: Any) -> bytes:
     return (json.dumps(obj, sort_keys=True, indent=1, ensure_ascii=True) + "\n").encode("ascii")
 
 
+#: the largest header / index read (the index of 103k navtrain scenes is ~15 MB)
+MAX_JSON_BYTES = 1 << 30
+
+
 def read_json(path: str, what: str) -> Dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise CacheError(
-            f"{path}: {what} not found (not a PDMS cache directory, or a build that never started)"
-        ) from None
-    except OSError as e:
-        raise CacheError(f"{path}: cannot read {what}: {e.strerror}") from None
+    from ..common.bounded_io import read_regular_file
+
+    if not os.path.lexists(path):
+        raise CacheError(f"{path}: {what} not found (not a PDMS cache directory, or a build that never started)")
+    raw = read_regular_file(path, MAX_JSON_BYTES, lambda reason: CacheError(f"{path}: {what}: {reason}"))
     try:
         obj = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:

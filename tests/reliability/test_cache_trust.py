@@ -221,3 +221,28 @@ def test_training_refuses_a_stale_or_corrupt_cache(env, tmp_path):
     open(p, "wb").write(bytes(raw))
     with pytest.raises(CacheCorruptError, match="checksum mismatch"):
         train(cfg("corrupt"), ["distill"])
+
+
+def test_a_fifo_as_header_or_index_never_hangs(env, tmp_path):
+    """header.json / index.json replaced by a FIFO nobody writes to: refused at once (a child with a timeout, so
+    that a regression fails instead of hanging), by the loader and by verify."""
+    for name in ("header.json", "index.json"):
+        d = _copy(env["cache"], tmp_path / name)
+        os.unlink(os.path.join(d, name))
+        os.mkfifo(os.path.join(d, name))
+        code = (
+            "from navsim_drivedpo.caches import CacheError, PDMSCache\n"
+            "from navsim_drivedpo.caches.verify import verify_cache\n"
+            f"p = verify_cache({d!r})\n"
+            "assert len(p) == 1 and 'not a regular file' in p[0], p\n"
+            "try:\n"
+            f"    PDMSCache({d!r})\n"
+            "except CacheError as e:\n"
+            f"    assert 'not a regular file' in str(e) and {name!r} in str(e), e\n"
+            "    print('ok')\n"
+        )
+        import subprocess
+        import sys
+
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and r.stdout.strip() == "ok", r.stdout + r.stderr
