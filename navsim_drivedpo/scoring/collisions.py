@@ -174,7 +174,7 @@ def compiled_contacts(ctx, coords, cos, sin, step_offset, dxy=None, speed=None):
             quads = quads + shift[:, None, :]
         hit[amb] = shapely.intersects(_ring(quads), shapely.polygons(objs.corners[o[amb], st]))
     p, t, o = p[hit], t[hit], o[hit]
-    if len(p):  # (o, p, t) order: keep the first t of each (o, p)
+    if len(p):  # (p, o, t) order: keep the first t of each (p, o)
         key = o.astype(np.int64) * P + p
         keep = np.ones(len(key), dtype=bool)
         keep[1:] = key[1:] != key[:-1]

@@ -49,8 +49,7 @@ def ego_areas(
     if len(pts) < DIRECT_BELOW and ctx._raster is None:  # a few proposals: the raster would not pay off
         member = direct_membership(ctx.polygons, pts[:, 0], pts[:, 1])
     else:
-        x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-        member = ctx.map_raster().membership(x, y, backend=backend)
+        member = ctx.map_raster().membership(pts[:, 0], pts[:, 1], backend=backend)
     W = member.shape[1]
     member = member.reshape(P, T, 5, W)
     drivable, lanes, route = _mask(ctx.drivable_idx, W), _mask(ctx.lane_idx, W), _mask(ctx.route_lane_idx, W)

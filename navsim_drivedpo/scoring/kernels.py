@@ -65,63 +65,67 @@ def _centre(coords, dxx, dxy, dt, shifted, p, t):
     return coords[p, t, 4, 0], coords[p, t, 4, 1]
 
 
+@njit(inline="always")
+def _chunk_boxes(x, y, valid, out):
+    """Bounding boxes (xmin, xmax, ymin, ymax) of the valid points (T,) per chunk of CHUNK steps into out[c] and
+    of all of them into out[-1]; empty boxes are (inf, -inf, inf, -inf)."""
+    T = x.shape[0]
+    nch = out.shape[0] - 1
+    w0, w1, w2, w3 = np.inf, -np.inf, np.inf, -np.inf
+    for c in range(nch):
+        a0, a1, b0, b1 = np.inf, -np.inf, np.inf, -np.inf
+        for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
+            if valid[t]:
+                a0 = min(a0, x[t])
+                a1 = max(a1, x[t])
+                b0 = min(b0, y[t])
+                b1 = max(b1, y[t])
+        out[c, 0], out[c, 1], out[c, 2], out[c, 3] = a0, a1, b0, b1
+        w0, w1, w2, w3 = min(w0, a0), max(w1, a1), min(w2, b0), max(w3, b1)
+    out[nch, 0], out[nch, 1], out[nch, 2], out[nch, 3] = w0, w1, w2, w3
+
+
+@njit(inline="always")
+def _overlap(a, b, lim):
+    """Boxes a, b (xmin, xmax, ymin, ymax) closer than lim on both axes."""
+    return (a[0] <= b[1] + lim) and (a[1] >= b[0] - lim) and (a[2] <= b[3] + lim) and (a[3] >= b[2] - lim)
+
+
 @njit(cache=True, nogil=True)
-def _object_pairs(o, ego, obj, eb, lim, step_offset, ambiguous, ox0, oy0, bp, bt, bk):
-    """The records of one object into bp, bt, bk (capacity P * T); returns their number (see contact_pairs)."""
-    coords, dxx, dxy, dt, shifted, ecos, esin, speed, min_speed, use_mask = ego
+def _candidate_pairs(p, ex, ey, eb, ego, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk):
+    """The records of candidate p (centres ex, ey (T,), chunk boxes eb) against every object into bo, bt, bk
+    (capacity O * T); returns their number (see contact_pairs)."""
+    ecos, esin, speed, min_speed, use_mask = ego
     ocen, opres, ocos, osin, ohl, ohw = obj
-    P, T = coords.shape[0], coords.shape[1]
-    nch = eb.shape[1] - 1
-    lim2 = lim * lim
-    ob = np.empty((nch + 1, 4))
-    for c in range(nch + 1):
-        ob[c, 0], ob[c, 1], ob[c, 2], ob[c, 3] = np.inf, -np.inf, np.inf, -np.inf
-    for t in range(T):
-        st = t + step_offset
-        if opres[o, st]:
-            for c in (t // CHUNK, nch):
-                ob[c, 0] = min(ob[c, 0], ocen[o, st, 0])
-                ob[c, 1] = max(ob[c, 1], ocen[o, st, 0])
-                ob[c, 2] = min(ob[c, 2], ocen[o, st, 1])
-                ob[c, 3] = max(ob[c, 3], ocen[o, st, 1])
+    T = ex.shape[0]
+    nch = eb.shape[0] - 1
     n = 0
-    if ob[nch, 0] > ob[nch, 1]:  # never present in the window
-        return n
-    for p in range(P):
-        # the numpy path's object-level pruning (whole tracks), then chunk boxes: steps whose pairs are
-        # farther apart than lim on some axis are skipped (d2 > lim2 there; pairs within ulps of lim are
-        # 1e-6 m outside the bounding circles, so never a contact either way)
-        if not (
-            (eb[p, nch, 0] <= ob[nch, 1] + lim)
-            and (eb[p, nch, 1] >= ob[nch, 0] - lim)
-            and (eb[p, nch, 2] <= ob[nch, 3] + lim)
-            and (eb[p, nch, 3] >= ob[nch, 2] - lim)
-        ):
+    for o in range(ocen.shape[0]):
+        lim = lims[o]
+        # the numpy path's object-level pruning (whole tracks), then chunk boxes: steps whose pairs are farther
+        # apart than lim on some axis are skipped (d2 > lim2 there; pairs within ulps of lim are 1e-6 m outside
+        # the bounding circles, so never a contact either way)
+        if not _overlap(eb[nch], ob[o, nch], lim):
             continue
+        lim2 = lim * lim
         done = False
         for c in range(nch):
             if done:
                 break
-            if not (
-                (eb[p, c, 0] <= ob[c, 1] + lim)
-                and (eb[p, c, 1] >= ob[c, 0] - lim)
-                and (eb[p, c, 2] <= ob[c, 3] + lim)
-                and (eb[p, c, 3] >= ob[c, 2] - lim)
-            ):
+            if not _overlap(eb[c], ob[o, c], lim):
                 continue
             for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
                 st = t + step_offset
                 if not opres[o, st]:
                     continue
-                ex, ey = _centre(coords, dxx, dxy, dt, shifted, p, t)
-                dx = ex - ocen[o, st, 0]
-                dy = ey - ocen[o, st, 1]
+                dx = ex[t] - ocen[o, st, 0]
+                dy = ey[t] - ocen[o, st, 1]
                 if not (dx * dx + dy * dy <= lim2):
                     continue
                 if use_mask and not (speed[p, t] >= min_speed):
                     continue
-                tx = (ocen[o, st, 0] - ox0) - (ex - ox0)
-                ty = (ocen[o, st, 1] - oy0) - (ey - oy0)
+                tx = (ocen[o, st, 0] - ox0) - (ex[t] - ox0)
+                ty = (ocen[o, st, 1] - oy0) - (ey[t] - oy0)
                 m = _obb_margin(tx, ty, ecos[p, t], esin[p, t], ocos[o, st], osin[o, st], ohl[o], ohw[o])
                 if m > ambiguous:
                     bk[n] = HIT
@@ -129,7 +133,7 @@ def _object_pairs(o, ego, obj, eb, lim, step_offset, ambiguous, ox0, oy0, bp, bt
                     bk[n] = AMBIGUOUS_PAIR
                 else:
                     continue
-                bp[n] = p
+                bo[n] = o
                 bt[n] = t
                 n += 1
                 if bk[n - 1] == HIT:
@@ -140,58 +144,70 @@ def _object_pairs(o, ego, obj, eb, lim, step_offset, ambiguous, ox0, oy0, bp, bt
 
 @njit(cache=True, nogil=True)
 def contact_pairs(ego, obj, orad, step_offset, ego_radius, ambiguous):
-    """Broad phase + separating-axis test of :func:`.collisions.box_contacts`, one (object, candidate) at a time.
+    """Broad phase + separating-axis test of :func:`.collisions.box_contacts`, one (candidate, object) at a time.
 
     ego = (coords, dxx, dxy, dt, shifted, ecos, esin, speed, min_speed, use_mask): coords (P, T, 5, 2) ego
     boxes (the centre, index 4, is used), translated by (dxx, dxy) * dt when ``shifted`` (TTC projection);
     ecos, esin (P, T) heading cosines/sines; a pair is eligible when ``speed >= min_speed`` (only when
     ``use_mask``). obj = (ocen (O, S, 2), opres, ocos, osin (O, S), ohl, ohw (O,)) object tracks; orad (O,).
-    Returns (p, t, o, kind) in (o, p, t) order: every near pair whose margin is within ``ambiguous`` of zero
-    (kind AMBIGUOUS_PAIR, for GEOS) and, per (o, p), the first pair with margin > ambiguous (kind HIT); pairs
-    after that first hit are not needed by the first-contact metrics and are not returned."""
+    Returns (p, t, o, kind) in (p, o, t) order: every near pair whose margin is within ``ambiguous`` of zero
+    (kind AMBIGUOUS_PAIR, for GEOS) and, per (p, o), the first pair with margin > ambiguous (kind HIT); pairs
+    after that first hit are not needed by the first-contact metrics and are not returned. Nothing of size
+    P x T is allocated (first-touch page faults of fresh buffers cost more than the loops here)."""
     coords, dxx, dxy, dt, shifted = ego[0], ego[1], ego[2], ego[3], ego[4]
+    rest = (ego[5], ego[6], ego[7], ego[8], ego[9])
+    ocen, opres = obj[0], obj[1]
     P, T = coords.shape[0], coords.shape[1]
-    O = obj[0].shape[0]
+    O = ocen.shape[0]
     ox0, oy0 = _centre(coords, dxx, dxy, dt, shifted, 0, 0)  # the numpy path's origin: the first ego centre
     nch = (T + CHUNK - 1) // CHUNK
-    # bounding boxes of each candidate's centre track, per chunk of CHUNK steps and whole (index nch)
-    eb = np.empty((P, nch + 1, 4))
+    ob = np.empty((O, nch + 1, 4))
+    lims = np.empty(O)
+    for o in range(O):
+        _chunk_boxes(
+            ocen[o, step_offset : step_offset + T, 0],
+            ocen[o, step_offset : step_offset + T, 1],
+            opres[o, step_offset : step_offset + T],
+            ob[o],
+        )
+        lims[o] = ego_radius + orad[o] + 1e-6
+    eb = np.empty((nch + 1, 4))
+    ex = np.empty(T)
+    ey = np.empty(T)
+    every = np.ones(T, np.bool_)
+    bo = np.empty(O * T, np.int64)
+    bt = np.empty(O * T, np.int64)
+    bk = np.empty(O * T, np.int8)
+    cap = 4096
+    rp = np.empty(cap, np.int64)
+    rt = np.empty(cap, np.int64)
+    ro = np.empty(cap, np.int64)
+    rk = np.empty(cap, np.int8)
+    n = 0
     for p in range(P):
-        for c in range(nch + 1):
-            eb[p, c, 0], eb[p, c, 1], eb[p, c, 2], eb[p, c, 3] = np.inf, -np.inf, np.inf, -np.inf
         for t in range(T):
-            ex, ey = _centre(coords, dxx, dxy, dt, shifted, p, t)
-            for c in (t // CHUNK, nch):
-                eb[p, c, 0] = min(eb[p, c, 0], ex)
-                eb[p, c, 1] = max(eb[p, c, 1], ex)
-                eb[p, c, 2] = min(eb[p, c, 2], ey)
-                eb[p, c, 3] = max(eb[p, c, 3], ey)
-    # one object's records at most P * T (one per step); the hot loops write into fixed buffers
-    bp = np.empty(P * T, np.int64)
-    bt = np.empty(P * T, np.int64)
-    bk = np.empty(P * T, np.int8)
-    counts = np.zeros(O, np.int64)
-    chunks = []
-    for o in range(O):
-        lim = ego_radius + orad[o] + 1e-6
-        k = _object_pairs(o, ego, obj, eb, lim, step_offset, ambiguous, ox0, oy0, bp, bt, bk)
-        counts[o] = k
-        chunks.append((bp[:k].copy(), bt[:k].copy(), bk[:k].copy()))
-    n = counts.sum()
-    rp = np.empty(n, np.int64)
-    rt = np.empty(n, np.int64)
-    ro = np.empty(n, np.int64)
-    rk = np.empty(n, np.int8)
-    i = 0
-    for o in range(O):
-        k = counts[o]
-        cp, ct, ck = chunks[o]
-        rp[i : i + k] = cp
-        rt[i : i + k] = ct
-        ro[i : i + k] = o
-        rk[i : i + k] = ck
-        i += k
-    return rp, rt, ro, rk
+            ex[t], ey[t] = _centre(coords, dxx, dxy, dt, shifted, p, t)
+        _chunk_boxes(ex, ey, every, eb)
+        k = _candidate_pairs(p, ex, ey, eb, rest, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk)
+        if k == 0:
+            continue
+        if n + k > cap:  # grow (outside the hot loops)
+            while n + k > cap:
+                cap *= 2
+            rp, rt, ro, rk = _grow(rp, n, cap), _grow(rt, n, cap), _grow(ro, n, cap), _grow(rk, n, cap)
+        rp[n : n + k] = p
+        rt[n : n + k] = bt[:k]
+        ro[n : n + k] = bo[:k]
+        rk[n : n + k] = bk[:k]
+        n += k
+    return rp[:n].copy(), rt[:n].copy(), ro[:n].copy(), rk[:n].copy()
+
+
+@njit(inline="always")
+def _grow(a, n, cap):
+    b = np.empty(cap, a.dtype)
+    b[:n] = a[:n]
+    return b
 
 
 @njit(cache=True, nogil=True)

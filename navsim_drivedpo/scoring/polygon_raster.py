@@ -53,7 +53,9 @@ class MapRaster:
         polys = np.concatenate(ex_polys)
         order = np.lexsort((polys, cells))
         cells, polys = cells[order], polys[order]
-        self.ex_ptr = np.searchsorted(cells, np.arange(self.nx * self.ny + 1)).astype(np.int64)
+        # CSR row pointers: ex_ptr[c] = number of (cell, polygon) entries with cell < c (cells are sorted)
+        self.ex_ptr = np.zeros(self.nx * self.ny + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cells, minlength=self.nx * self.ny), out=self.ex_ptr[1:])
         self.ex_poly = polys
         # 2. inside bits: coarse cells wholly inside fill at once; the others classify fine cell centres
         cx0 = xmin + np.arange(ncx) * G

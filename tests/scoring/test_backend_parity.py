@@ -150,8 +150,8 @@ def test_raster_membership_on_boundaries_agrees():
     far = rng.uniform(-150, 150, (500, 2)) + [cx, cy]  # some outside the raster region (direct tests)
     near = rng.uniform(-60, 60, (20000, 2)) + [cx, cy]
     pts = np.concatenate([on_edges, vertices, far, near])
-    a = raster.membership(pts[:, 0].copy(), pts[:, 1].copy(), backend="numpy")
-    b = raster.membership(pts[:, 0].copy(), pts[:, 1].copy(), backend="numba")
+    a = raster.membership(pts[:, 0], pts[:, 1], backend="numpy")
+    b = raster.membership(pts[:, 0], pts[:, 1], backend="numba")
     np.testing.assert_array_equal(a, b)
     assert a.any()
 
@@ -171,6 +171,9 @@ def test_touching_boxes_go_to_geos_in_both_backends():
     cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
     a = collisions.box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
     b = collisions.compiled_contacts(ctx, coords, cos, sin, 0)
+    order = lambda r: np.lexsort((r[1], r[2], r[0]))  # the backends list the contacts in different orders
+    a = [x[order(a)] for x in a]
+    b = [x[order(b)] for x in b]
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
     assert len(a[0]) > 0
