@@ -64,7 +64,12 @@ def _log(msg: str) -> None:
 
 
 # ============================================================================================ workers
-def _init_worker() -> None:
+def _init_worker(owner_pid: Optional[int] = None) -> None:
+    from ..common.processes import die_with_parent
+
+    # a killed ablate (its process alone, even kill -9) leaves no run training on behind it: an orphaned worker
+    # would keep writing into the run folders that the next ablate resumes
+    die_with_parent(owner_pid)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[v] = "1"
     import torch
@@ -75,7 +80,9 @@ def _init_worker() -> None:
 def _executor(workers: int):
     import multiprocessing as mp
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(os.getpid(),)
+    )
 
 
 _EX = None  # the run's one process pool (spawned once: every worker imports torch once)

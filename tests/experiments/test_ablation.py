@@ -202,3 +202,58 @@ def test_default_variants_leave_out_the_supplementary_run_and_all_adds_it():
     assert AblationConfig(variants=["dpo_imitation", "unified"]).variants == ["unified", "dpo_imitation"]
     with pytest.raises(ValueError, match=r"AblationConfig\.scheduler: must be one of"):
         AblationConfig(scheduler="linear")
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_run_workers_die_when_ablate_alone_is_killed(tmp_path):
+    """An orphaned run worker would keep training into a run folder that the next ablate resumes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pids = tmp_path / "pids"
+    code = (
+        "import os, time\n"
+        "from navsim_drivedpo.experiments.ablation import _executor\n"
+        "def job(path):\n"
+        "    open(path + '.' + str(os.getpid()), 'w').close()\n"
+        "    time.sleep(60)\n"
+        "if __name__ == '__main__':\n"
+        "    ex = _executor(2)\n"
+        f"    fs = [ex.submit(job, {str(pids)!r}) for _ in range(2)]\n"
+        "    time.sleep(120)\n"
+    )
+    script = tmp_path / "run.py"
+    script.write_text(code)
+    p = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, start_new_session=True)
+    workers: list = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(workers) < 2:
+            workers = [int(f.name.rsplit(".", 1)[1]) for f in tmp_path.glob("pids.*")]
+            time.sleep(0.2)
+        assert len(workers) == 2, "the run workers did not start"
+        os.kill(p.pid, signal.SIGKILL)  # ablate alone: its workers get no signal
+        p.wait(timeout=30)
+
+        def alive(pid):  # a zombie (exited, not yet reaped) counts as gone
+            try:
+                with open(f"/proc/{pid}/stat") as fh:
+                    return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+            except OSError:
+                return False
+
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(alive(w) for w in workers):
+            time.sleep(0.1)
+        assert not [w for w in workers if alive(w)], "run workers outlived ablate"
+    finally:
+        for w in workers:
+            try:
+                os.kill(w, signal.SIGKILL)
+            except OSError:
+                pass
+        if p.poll() is None:
+            p.kill()
+            p.wait()
