@@ -134,7 +134,10 @@ def simulate_loop(
                     g1 = g1 + gamma
                 x0 = ((e_lat + pp * e_head) + q * steer) + g0
                 x1 = _wrap((e_head + r * steer) + g1)
-                x2 = _wrap(steer + 0.0)
+                # x2 = wrap(steer) only enters as bq2 * x2 with bq2 = b2 * 0.0 = +0.0: a zero with the sign of
+                # x2, which is the sign of steer while |steer| < pi / 2 (steering is clipped to pi / 3), so the
+                # product is bit-identical with steer in place of x2 (saves sin, cos and atan2 per step)
+                x2 = steer if abs(steer) < 1.5 else _wrap(steer + 0.0)
                 bq0, bq1, bq2 = b0 * _Q0, b1 * _Q1, b2 * _Q2
                 inv = -1 / (((bq0 * b0 + bq1 * b1) + bq2 * b2) + R_LAT)
                 tail = (bq0 * x0 + bq1 * x1) + bq2 * x2
