@@ -205,15 +205,16 @@ def _first_events(P: int, O: int, cand: np.ndarray, obj: np.ndarray, order: np.n
     return cand[sel], obj[sel], order[sel]
 
 
-def no_at_fault_collisions(ctx: ScoringContext, states, coords, multiple, non_drivable, backend="numpy") -> np.ndarray:
-    """(P,) NC in {0, 0.5, 1}. states (P, T, 11), coords (P, T, 5, 2), multiple / non_drivable (P, T) bool."""
+def no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None) -> np.ndarray:
+    """(P,) NC in {0, 0.5, 1}. ctx: ScoringContext; states (P, T, 11), coords (P, T, 5, 2), multiple /
+    non_drivable (P, T) bool; trig: (cos, sin) of the state headings when already computed."""
     P, T = states.shape[:2]
     objs = ctx.objects
     O = len(objs.tokens)
     nc = np.ones(P)
     if O == 0:
         return nc
-    cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
     if backend == "numba":
         c, t, o = compiled_contacts(ctx, coords, cos, sin, 0)
     else:
@@ -241,7 +242,7 @@ def no_at_fault_collisions(ctx: ScoringContext, states, coords, multiple, non_dr
     return nc
 
 
-def time_to_collision(ctx: ScoringContext, states, coords, multiple, non_drivable, backend="numpy") -> np.ndarray:
+def time_to_collision(ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None) -> np.ndarray:
     """(P,) TTC in {0, 1}; the arguments as :func:`no_at_fault_collisions`."""
     P, T = states.shape[:2]
     objs = ctx.objects
@@ -250,7 +251,7 @@ def time_to_collision(ctx: ScoringContext, states, coords, multiple, non_drivabl
     if O == 0:
         return ttc
     speeds = np.hypot(states[..., 3], states[..., 4])
-    cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
     if backend == "numba":
         dxy = (cos * speeds, sin * speeds)
     else:

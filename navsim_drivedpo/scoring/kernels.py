@@ -22,16 +22,20 @@ _HALF_PI = np.pi / 2.0
 
 
 @njit(cache=True, nogil=True)
-def ego_coords(states: np.ndarray) -> np.ndarray:
-    """(P, T, 11) states -> (P, T, 5, 2): :func:`.ego_geometry.ego_coords`."""
+def ego_coords(states: np.ndarray):
+    """(P, T, 11) states -> (P, T, 5, 2) box coordinates (:func:`.ego_geometry.ego_coords`) and the cosines and
+    sines of the headings, (P, T) each (reused by the collision metrics)."""
     P, T = states.shape[0], states.shape[1]
     out = np.empty((P, T, 5, 2))
+    cos = np.empty((P, T))
+    sin = np.empty((P, T))
     lons = (HALF_LENGTH, -HALF_LENGTH, -HALF_LENGTH, HALF_LENGTH)  # FL, RL, RR, FR
     lats = (HALF_WIDTH, HALF_WIDTH, -HALF_WIDTH, -HALF_WIDTH)
     for p in range(P):
         for t in range(T):
             h = states[p, t, 2]
             c, s = math.cos(h), math.sin(h)
+            cos[p, t], sin[p, t] = c, s
             hl = h + _HALF_PI
             cl, sl = math.cos(hl), math.sin(hl)
             cx = states[p, t, 0] + REAR_AXLE_TO_CENTER * c
@@ -41,7 +45,7 @@ def ego_coords(states: np.ndarray) -> np.ndarray:
             for k in range(4):
                 out[p, t, k, 0] = cx + ((lats[k] * cl) + (lons[k] * c))
                 out[p, t, k, 1] = cy + ((lats[k] * sl) + (lons[k] * s))
-    return out
+    return out, cos, sin
 
 
 @njit(inline="always")

@@ -116,15 +116,16 @@ def score_proposals(
     if backend == "numba":
         from .kernels import ego_coords as ego_coords_compiled
 
-        coords = ego_coords_compiled(states)
+        coords, cos, sin = ego_coords_compiled(states)
+        trig = (cos, sin)
     else:
-        coords = ego_coords(states)
+        coords, trig = ego_coords(states), None
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
-    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend)
+    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig)
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     ddc = _ddc(coords, oncoming)
     progress = _progress(ctx, coords, backend)
-    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend)
+    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig)
     c = comfort(states)
     return ProposalMetrics(nc, dac, ddc, ttc, c, progress, states if keep_states else None)
 
