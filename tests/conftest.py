@@ -1,8 +1,31 @@
 import os
+import sys
 
 import pytest
 
-os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "1")  # tests use the stand-ins unless a test opts in
+
+def _use_navsim_checkouts() -> bool:
+    """``DRIVEDPO_NAVSIM_ROOT`` (and ``DRIVEDPO_NUPLAN_ROOT``, when nuplan-devkit is not installed) = the folders
+    that contain ``navsim/`` and ``nuplan/``: put them first on ``sys.path`` so that the suite runs against the
+    real NAVSIM v1.1 classes. Returns whether a NAVSIM root was given."""
+    roots = [os.environ.get("DRIVEDPO_NAVSIM_ROOT", ""), os.environ.get("DRIVEDPO_NUPLAN_ROOT", "")]
+    for root in roots:
+        if root:
+            if not os.path.isdir(root):
+                raise pytest.UsageError(f"{root}: not a folder (DRIVEDPO_NAVSIM_ROOT / DRIVEDPO_NUPLAN_ROOT)")
+            if os.path.abspath(root) not in sys.path:
+                sys.path.insert(0, os.path.abspath(root))
+                parts = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+                os.environ["PYTHONPATH"] = os.pathsep.join([os.path.abspath(root)] + parts)  # and subprocesses
+    return bool(roots[0])
+
+
+# The suite uses navsim_drivedpo's stand-in classes unless NAVSIM is asked for: DRIVEDPO_NAVSIM_ROOT=<folder with
+# navsim/> (and DRIVEDPO_NUPLAN_ROOT), or DRIVEDPO_NO_NAVSIM=0 with NAVSIM installed. Then the real NAVSIM / nuPlan
+# classes are imported (a broken NAVSIM install fails loudly), and the tests marked `navsim` run.
+if _use_navsim_checkouts():
+    os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "0")
+os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "1")
 
 
 def shared_data_file(name: str):
