@@ -377,3 +377,54 @@ def locate_points(line: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarra
                 measure = m
         out[i] = measure
     return out
+
+
+@njit(inline="always")
+def _numpy_sum(a, lo, hi):
+    """``a[lo:hi].sum()`` as numpy computes it for a contiguous run (pairwise_sum): sequential below 8 terms, else
+    8 interleaved accumulators combined as a tree, then the remaining terms in order."""
+    n = hi - lo
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r = np.empty(8)
+    for j in range(8):
+        r[j] = a[lo + j]
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            r[j] += a[lo + i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def oncoming_progress_max(coords, oncoming, horizon):
+    """(P,) the largest progress against traffic over any window of ``horizon`` + 1 steps (``pdm_scorer._ddc``):
+    centre step lengths where the centre is ONCOMING_TRAFFIC, window sums with numpy's summation order."""
+    P, T = oncoming.shape
+    out = np.zeros(P)
+    prog = np.empty(T)
+    for p in range(P):
+        some = False
+        prog[0] = 0.0
+        for t in range(1, T):
+            if oncoming[p, t]:
+                dx = coords[p, t, 4, 0] - coords[p, t - 1, 4, 0]
+                dy = coords[p, t, 4, 1] - coords[p, t - 1, 4, 1]
+                prog[t] = math.sqrt(dx * dx + dy * dy)
+                some = some or prog[t] != 0.0
+            else:
+                prog[t] = 0.0
+        if some:  # rows without oncoming progress have all window sums 0
+            best = -np.inf
+            for t in range(T):
+                best = max(best, _numpy_sum(prog, max(0, t - horizon), t + 1))
+            out[p] = best
+    return out

@@ -70,7 +70,12 @@ class PDMScores:
         return {k: getattr(self, k) for k in ("nc", "dac", "ddc", "ep", "ttc", "c", "score", "progress_raw")}
 
 
-def _ddc(coords: np.ndarray, oncoming: np.ndarray) -> np.ndarray:
+def _ddc(coords: np.ndarray, oncoming: np.ndarray, backend: str = "numpy") -> np.ndarray:
+    if backend == "numba":
+        from .kernels import oncoming_progress_max
+
+        m = oncoming_progress_max(coords, oncoming, DDC_HORIZON)
+        return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
     centers = coords[:, :, 4]
     prog = np.zeros(oncoming.shape)
     prog[:, 1:] = np.linalg.norm(centers[:, 1:] - centers[:, :-1], axis=-1)
@@ -123,7 +128,7 @@ def score_proposals(
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig)
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
-    ddc = _ddc(coords, oncoming)
+    ddc = _ddc(coords, oncoming, backend)
     progress = _progress(ctx, coords, backend)
     ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig)
     c = comfort(states)

@@ -118,6 +118,23 @@ def test_global_states_kernels_agree(interval, stride):
         assert np.abs(a - b).max() <= 1e-9, os.path.basename(path)
 
 
+def test_oncoming_window_sums_are_numpys_bit_for_bit():
+    """DDC thresholds compare window sums with 2 m and 6 m: the kernel's sums must be numpy's exactly."""
+    from navsim_drivedpo.scoring.kernels import oncoming_progress_max
+
+    rng = np.random.default_rng(8)
+    P, T = 5000, 41
+    coords = np.zeros((P, T, 5, 2))
+    coords[:, :, 4] = np.cumsum(rng.normal(0, 1, (P, T, 2)) * rng.uniform(0, 3, (P, 1, 1)), axis=1)
+    oncoming = rng.uniform(size=(P, T)) < rng.uniform(0, 1, (P, 1))
+    oncoming[:100] = False
+    prog = np.zeros((P, T))
+    prog[:, 1:] = np.linalg.norm(coords[:, 1:, 4] - coords[:, :-1, 4], axis=-1)
+    prog[~oncoming] = 0.0
+    want = np.stack([prog[:, max(0, t - 10) : t + 1].sum(axis=-1) for t in range(T)], axis=-1).max(axis=-1)
+    np.testing.assert_array_equal(oncoming_progress_max(coords, oncoming, 10), want)
+
+
 def test_locate_points_is_shapely_line_locate_point():
     from navsim_drivedpo.scoring.kernels import locate_points
 
