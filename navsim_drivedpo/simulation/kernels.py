@@ -63,6 +63,43 @@ def curvature_rts(v: np.ndarray, dh: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True)
+def profile_inputs(poses: np.ndarray):
+    """(P, 41, 3) reference poses -> the element-wise inputs of :func:`.lqr_tracker.fit_profiles` and the tracker:
+    proj (P, 40) displacement along the heading, dh (P, 40) raw heading differences (wrapped by the caller
+    with numpy's arctan2), sin and cos (P, 41) of the headings."""
+    P, K = poses.shape[0], poses.shape[1]
+    proj = np.empty((P, K - 1))
+    dh = np.empty((P, K - 1))
+    sin = np.empty((P, K))
+    cos = np.empty((P, K))
+    for p in range(P):
+        for k in range(K):
+            sin[p, k] = math.sin(poses[p, k, 2])
+            cos[p, k] = math.cos(poses[p, k, 2])
+        for k in range(K - 1):
+            dx = poses[p, k + 1, 0] - poses[p, k, 0]
+            dy = poses[p, k + 1, 1] - poses[p, k, 1]
+            proj[p, k] = cos[p, k] * dx + sin[p, k] * dy
+            dh[p, k] = poses[p, k + 1, 2] - poses[p, k, 2]
+    return proj, dh, sin, cos
+
+
+@njit(cache=True, nogil=True)
+def velocity_profile(z: np.ndarray) -> np.ndarray:
+    """:func:`.lqr_tracker._profile` of the fitted (P, m) parameters z: v_0 = z_0, v_j = z_0 + sum_{i<=j} z_i dt
+    (accumulated in order, as numpy's cumsum)."""
+    P, m = z.shape
+    v = np.empty((P, m))
+    for p in range(P):
+        v[p, 0] = z[p, 0] + 0.0
+        acc = 0.0
+        for j in range(1, m):
+            acc = acc + z[p, j] * DT if j > 1 else z[p, j] * DT
+            v[p, j] = z[p, 0] + acc
+    return v
+
+
 @njit(inline="always")
 def _wrap(a):
     return math.atan2(math.sin(a), math.cos(a))

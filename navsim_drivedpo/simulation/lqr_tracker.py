@@ -55,26 +55,36 @@ def _profile(initial: np.ndarray, derivatives: np.ndarray) -> np.ndarray:
     return initial[:, None] + np.pad(cs, [(0, 0), (1, 0)])
 
 
-def fit_profiles(poses: np.ndarray, backend: str = "numpy") -> Tuple[np.ndarray, np.ndarray]:
-    """(P, 41, 3) reference poses -> velocity (P, 40) and curvature (P, 40) profiles. ``backend`` "numba" runs
-    the curvature smoother compiled (:func:`.kernels.curvature_rts`); the matrix products are numpy's either way."""
+def _fit_matrix(m: int) -> np.ndarray:
+    """(m, m) A^T of the velocity fit: A^T y = y @ c."""
+    c = np.tril(np.full((m, m), DT * DT), 0)
+    c[:, 0] = DT
+    return c
+
+
+def fit_profiles_compiled(poses: np.ndarray):
+    """:func:`fit_profiles` with the element-wise parts compiled (:mod:`.kernels`); the matrix products and the
+    heading wrap stay numpy. Also returns sin and cos (P, 41) of the reference headings."""
+    from .kernels import curvature_rts, profile_inputs, velocity_profile
+
+    proj, dh, sin, cos = profile_inputs(poses)
+    m = proj.shape[1]
+    z = (proj @ _fit_matrix(m)) @ _velocity_fit_operator(m).T
+    v = velocity_profile(z)
+    return v, curvature_rts(v, wrap(dh)), sin, cos
+
+
+def fit_profiles(poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """(P, 41, 3) reference poses -> velocity (P, 40) and curvature (P, 40) profiles."""
     dxy = np.diff(poses[..., :2], axis=1)  # (P, 40, 2)
     dh = wrap(np.diff(poses[..., 2], axis=1))  # (P, 40)
     h = poses[:, :-1, 2]
     m = dxy.shape[1]
     proj = np.cos(h) * dxy[..., 0] + np.sin(h) * dxy[..., 1]  # (P, 40)
-    c = np.tril(np.full((m, m), DT * DT), 0)
-    c[:, 0] = DT
-    aty = proj @ c  # (P, 40): A^T y
+    aty = proj @ _fit_matrix(m)  # (P, 40): A^T y
     z = aty @ _velocity_fit_operator(m).T
     v = _profile(z[:, 0], z[:, 1:])  # (P, 40)
-    if backend == "numba":
-        from .kernels import curvature_rts
-
-        kappa = curvature_rts(np.ascontiguousarray(v), np.ascontiguousarray(dh))
-    else:
-        kappa = _curvature_rts(v, dh)
-    return v, kappa
+    return v, _curvature_rts(v, dh)
 
 
 def _curvature_rts(v: np.ndarray, dh: np.ndarray) -> np.ndarray:

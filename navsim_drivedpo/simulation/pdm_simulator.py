@@ -12,7 +12,7 @@ import numpy as np
 
 from .backend import resolve_backend
 from .kinematic_bicycle import propagate
-from .lqr_tracker import BatchLQRTracker, fit_profiles
+from .lqr_tracker import BatchLQRTracker, fit_profiles_compiled
 
 STATE_SIZE = 11
 
@@ -33,10 +33,9 @@ def simulate(reference_poses: np.ndarray, start_state: np.ndarray, backend: Opti
         from .kernels import simulate_loop
 
         poses = np.ascontiguousarray(reference_poses, dtype=np.float64)
-        v_prof, k_prof = fit_profiles(poses, "numba")
-        h = poses[..., 2]
+        v_prof, k_prof, sin, cos = fit_profiles_compiled(poses)
         start = np.ascontiguousarray(start_state, dtype=np.float64)
-        return simulate_loop(poses, np.sin(h), np.cos(h), np.ascontiguousarray(v_prof), k_prof, start)
+        return simulate_loop(poses, sin, cos, v_prof, k_prof, start)
     P, T, _ = reference_poses.shape
     tracker = BatchLQRTracker(reference_poses)
     out = np.empty((P, T, STATE_SIZE))
