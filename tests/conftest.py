@@ -28,6 +28,14 @@ if _use_navsim_checkouts():
 os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "1")
 
 
+@pytest.fixture
+def hide_navsim(monkeypatch):
+    """NAVSIM and nuPlan not importable for one test, also where they are (DRIVEDPO_NAVSIM_ROOT): every loaded
+    ``navsim`` / ``nuplan`` module is masked in ``sys.modules``, so an import of them raises ModuleNotFoundError."""
+    for name in [m for m in sys.modules if m.split(".")[0] in ("navsim", "nuplan")] + ["navsim", "nuplan"]:
+        monkeypatch.setitem(sys.modules, name, None)
+
+
 def shared_data_file(name: str):
     """A file of the workplace's public reference data: $DRIVEDPO_SHARED_DATA, ../shared/data next to the
     checkout, or /work/shared/data (where CI clones elsewhere). None when absent."""

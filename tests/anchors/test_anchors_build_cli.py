@@ -2,7 +2,6 @@
 
 import argparse
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -77,8 +76,7 @@ def test_build_errors(suite, tmp_path):
         _run(["anchors", "build", "--n", "2", "--out", str(tmp_path / "v.npy")])
 
 
-def test_navsim_logs_need_navsim(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "navsim", None)  # make the import fail even inside a NAVSIM env
+def test_navsim_logs_need_navsim(tmp_path, hide_navsim, capsys):
     with pytest.raises(RuntimeError, match="NAVSIM v1.1"):
         trajectories_from_navsim_logs(str(tmp_path))
     assert (

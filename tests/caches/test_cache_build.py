@@ -288,7 +288,7 @@ def test_scene_token_mismatch_is_a_failure(cache_env, tmp_path):
     assert list(r.failed) == ["renamedtoken"] and "file name says token" in r.failed["renamedtoken"]
 
 
-def test_navsim_source_needs_adapter(cache_env, tmp_path):
+def test_navsim_source_needs_adapter(cache_env, tmp_path, hide_navsim):
     with pytest.raises(CacheError, match="NAVSIM v1.1 and nuPlan to be importable"):
         build_cache(
             str(tmp_path / "n"), cache_env["a40"], navsim_metric_cache=str(tmp_path), score_fn=FAKE, progress=False

@@ -31,7 +31,7 @@ def test_register_on_a_parser():
         assert callable(p.parse_args(["cache", *cmd]).func)
 
 
-def test_cli_end_to_end(cache_env, tmp_path, capsys):
+def test_cli_end_to_end(cache_env, tmp_path, capsys, hide_navsim):  # the --navsim-metric-cache refusal at the end
     d = str(tmp_path / "c")
     rc = main(
         [

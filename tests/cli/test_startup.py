@@ -14,9 +14,12 @@ ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 HEAVY = ("torch", "pandas", "scipy", "matplotlib")
 
 
-def _loaded(code: str) -> dict:
+def _loaded(code: str, **env: str) -> dict:
     probe = code + "\nimport json, sys\nprint(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))\n"
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    run_env = {**os.environ, **env}
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=300, env=run_env
+    )
     assert out.returncode == 0, out.stderr
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
@@ -50,7 +53,8 @@ def test_score_imports_no_torch(tmp_path):
 
 def test_package_inits_stay_lazy_and_complete():
     """Importing the light module of a package loads no torch; every public name still resolves."""
-    mods = _loaded("import navsim_drivedpo.evaluation.common, navsim_drivedpo.caches.format")
+    # our own imports: with NAVSIM importable, common.dataclasses loads NAVSIM's, whose import chain (nuPlan) has torch
+    mods = _loaded("import navsim_drivedpo.evaluation.common, navsim_drivedpo.caches.format", DRIVEDPO_NO_NAVSIM="1")
     assert "torch" not in mods and "pandas" not in mods
     code = (
         "import importlib\n"
