@@ -16,7 +16,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_non_editable_install_loads_default_vocabulary(tmp_path):
-    pytest.importorskip("setuptools")
+    pytest.importorskip("setuptools", minversion="61")  # --no-build-isolation builds with this one: PEP 621 needs 61
     src = tmp_path / "src"  # build from a copy, so the build folder never lands in the checkout
     shutil.copytree(
         ROOT / "navsim_drivedpo", src / "navsim_drivedpo", ignore=shutil.ignore_patterns("__pycache__", "*.pyc")

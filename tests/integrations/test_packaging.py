@@ -42,7 +42,7 @@ COMPOSE = textwrap.dedent("""
 
 @pytest.mark.slow
 def test_non_editable_install_has_yamls_vocabulary_and_plugin(tmp_path):
-    pytest.importorskip("setuptools")
+    pytest.importorskip("setuptools", minversion="61")  # --no-build-isolation builds with this one: PEP 621 needs 61
     src = tmp_path / "src"  # build from a copy, so no build folder lands in the checkout
     for d in ("navsim_drivedpo", "hydra_plugins"):
         shutil.copytree(ROOT / d, src / d, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
