@@ -3,8 +3,7 @@
 
 Hydra imports every module of the ``hydra_plugins`` namespace package when an application starts (plugin
 discovery) and calls :meth:`manipulate_search_path` of each ``SearchPathPlugin`` subclass; this one appends the
-package-data folder ``navsim_drivedpo/agent/configs`` (whose ``agent/`` folder is the config group). It is
-appended, so a config group file of the same name in NAVSIM's own tree (or a ``--config-dir``) still wins.
+package-data folder ``navsim_drivedpo/agent/configs`` (whose ``agent/`` folder is the config group).
 """
 
 from hydra.core.config_search_path import ConfigSearchPath
