@@ -396,6 +396,30 @@ def _scheduler(opt, st: StageConfig, total_steps: int):
     raise ValueError(f"scheduler: unknown '{st.scheduler}' (constant | cosine)")
 
 
+def _load_resume_state(out: str, last: str):
+    """``(state, path)`` to resume from: ``state_last.pt``, or -- when that file is damaged (truncated, zeroed,
+    not a torch file) -- the newest ``state_epochNNN.pt`` beside it that loads (the trainer keeps the last two).
+    Raises ``ValueError`` naming every file tried when none loads."""
+    candidates = [last] + sorted(
+        (os.path.join(out, f) for f in os.listdir(out) if f.startswith("state_epoch") and f.endswith(".pt")),
+        reverse=True,
+    )
+    problems = []
+    for path in candidates:
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # zipfile / unpickling / EOF errors of a damaged file: try the next one
+            problems.append(f"{path}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+            continue
+        if not isinstance(state, dict) or "epoch" not in state or "agent" not in state:
+            problems.append(f"{path}: not a training state (no 'epoch' / 'agent')")
+            continue
+        if problems:
+            print(f"[train] resume: {'; '.join(problems)}; resuming from {path} (epoch {int(state['epoch']) + 1})")
+        return state, path
+    raise ValueError("resume: no training state loads (pass --force to train afresh): " + "; ".join(problems))
+
+
 def train_stage(
     cfg: TrainConfig,
     stage: str,
@@ -456,7 +480,7 @@ def train_stage(
     start_epoch, step = 0, 0
     last = os.path.join(out, "state_last.pt")
     if resume and os.path.exists(last):
-        state = torch.load(last, map_location="cpu", weights_only=True)
+        state, last = _load_resume_state(out, last)
         if state.get("stage") != loss_name:
             raise ValueError(f"{last}: is a '{state.get('stage')}' state, not '{loss_name}'")
         if state.get("vocabulary_sha256") and state["vocabulary_sha256"] != agent.vocabulary_sha256:

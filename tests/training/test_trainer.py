@@ -98,6 +98,30 @@ def test_killed_run_resumes_to_identical_weights(setup, tmp_path):
     assert strip(la) == strip(lb)
 
 
+def test_a_truncated_state_last_falls_back_to_the_epoch_state_beside_it(setup, tmp_path, capsys):
+    ds = build_dataset(_cfg(setup, tmp_path / "x"))
+    full = train_stage(_cfg(setup, tmp_path / "full"), "distill", dataset=ds)
+    cfg = _cfg(setup, tmp_path / "cut")
+    assert train_stage(cfg, "distill", dataset=ds, stop_after_steps=3) == ""  # dies inside epoch 2
+    d = tmp_path / "cut" / "distill"
+    last = d / "state_last.pt"
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 3])  # damaged outside our atomic writes (disk, copy)
+    resumed = train_stage(cfg, "distill", dataset=ds, resume=True)
+    assert "resuming from" in capsys.readouterr().out
+    a = torch.load(full, weights_only=True)["state_dict"]
+    b = torch.load(resumed, weights_only=True)["state_dict"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k  # the epoch-1 state is the same state: the run ends identical
+    # nothing loadable: one clear error naming the files, no traceback of torch's zip reader
+    cfg2 = _cfg(setup, tmp_path / "none")
+    assert train_stage(cfg2, "distill", dataset=ds, stop_after_steps=3) == ""
+    for f in (tmp_path / "none" / "distill").glob("state_*.pt"):
+        f.write_bytes(b"\0" * 64)
+    with pytest.raises(ValueError, match=r"no training state loads.*state_last\.pt.*state_epoch001\.pt"):
+        train_stage(cfg2, "distill", dataset=ds, resume=True)
+
+
 def test_bad_config_is_refused(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("scenes: a\nout: b\n")
