@@ -14,6 +14,10 @@ One row = the sub-scores of all N anchors of one scene, ``3·N`` bytes:
 
 PDMS is not stored: ``PDMS = NC·DAC·(5·EP + 5·TTC + 2·C)/12`` (NAVSIM v1.1, DDC has weight 0), computed from
 the stored sub-scores; the EP quantisation changes it by at most ``5/12 · 0.5/65535 ≈ 3.2e-6``.
+
+That is the v1.1 packing, the default. A cache of NAVSIM v2 one-stage sub-scores (``metric_set: "v2"`` in the
+header; NC, DAC, DDC, TLC, EP, TTC, LK, HC and the EPDMS) has the same 3-byte rows with v2's bit assignment:
+``packing.py`` (``PACKING_V2``), docs/cache_format.md.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from ..anchors.vocabulary import VOCABULARY_HASH_DEFINITION, VocabularyError, va
 from ..common.atomic import TMP_PREFIX, atomic_write_bytes, fsync_dir  # noqa: F401  (re-exported)
 from ..common.errors import VocabularyMismatchError
 from ..scoring import metrics as _metrics
+from .packing import PACKING_V1_1, SNAP_TOL, Packing, PackError, header_metric_set, packing_for  # noqa: F401
 
 FORMAT_NAME = "drivedpo-pdms-cache"
 INDEX_FORMAT_NAME = "drivedpo-pdms-cache-index"
@@ -48,29 +53,19 @@ PDMS_QUANT_BOUND = 5.0 / 12.0 * 0.5 / EP_SCALE
 #: the bound the cache promises (issue 5); PDMS_QUANT_BOUND is far below it
 PDMS_MAX_ERROR = 1e-3
 
-#: our metric names, in storage/report order; NAVSIM v1.1 PDMResults / GTRS pickle names (scoring.metrics)
+#: our metric names, in storage/report order; NAVSIM v1.1 PDMResults / GTRS pickle names (scoring.metrics).
+#: These module constants describe the v1.1 packing (every cache without a ``metric_set`` header field); the
+#: packing of each metric set is a :class:`~.packing.Packing` (``packing_for(name)``, v2 there).
 METRICS = _metrics.NAMES
 NAVSIM_METRIC_NAMES = _metrics.NAVSIM_NAMES
 #: allowed values of the discrete metrics
-DISCRETE_VALUES = {"nc": (0.0, 0.5, 1.0), "ddc": (0.0, 0.5, 1.0), "dac": (0.0, 1.0), "ttc": (0.0, 1.0), "c": (0.0, 1.0)}
+DISCRETE_VALUES = dict(PACKING_V1_1.discrete_values)
 #: bit offset and width of each discrete metric in the flags byte
-FLAG_BITS = {"nc": (0, 2), "ddc": (2, 2), "dac": (4, 1), "ttc": (5, 1), "c": (6, 1)}
-RESERVED_MASK = 0x80
-#: numeric tolerance when snapping a float to its discrete set (values come from float32 pickles too)
-SNAP_TOL = 1e-6
+FLAG_BITS = dict(PACKING_V1_1.flag_bits)
+RESERVED_MASK = PACKING_V1_1.reserved_mask
 
-#: written into header.json; a reader refuses a cache whose layout differs from this one
-LAYOUT: Dict[str, Any] = {
-    "row": "one row per scene, 3*N bytes: flags uint8[N] then ep <u2[N]",
-    "bytes_per_anchor": BYTES_PER_ANCHOR,
-    "flags": {
-        m: {"bit": b, "width": w, "values": list(DISCRETE_VALUES[m]), "code": "index into values" if w == 2 else "0/1"}
-        for m, (b, w) in FLAG_BITS.items()
-    },
-    "flags_reserved_mask": RESERVED_MASK,
-    "ep": {"dtype": "<u2", "scale": EP_SCALE, "quantisation": "round(ep * 65535)"},
-    "pdms": PDMS_FORMULA,
-}
+#: written into header.json; a reader refuses a cache whose layout differs from its metric set's
+LAYOUT: Dict[str, Any] = PACKING_V1_1.layout()
 
 INTERVALS = {40: 0.1, 8: 0.5}  # poses per anchor -> seconds between poses
 #: the largest anchor file read (8192 x 40 x 3 float64 is 7.9 MB)
@@ -87,10 +82,6 @@ class CacheCorruptError(CacheError):
 
 class CacheVocabularyMismatchError(VocabularyMismatchError, CacheError):
     """A cache built for another anchor vocabulary than the one it is used with (both hashes and sources named)."""
-
-
-class PackError(ValueError):
-    """Scores that cannot be packed (value outside its discrete set, non-finite, wrong shape)."""
 
 
 # --------------------------------------------------------------------------------------------- anchors
@@ -177,79 +168,32 @@ def as_anchors(anchors: Any) -> Anchors:
 
 
 # --------------------------------------------------------------------------------------------- packing
-def _codes(name: str, v: np.ndarray) -> np.ndarray:
-    vals = np.asarray(DISCRETE_VALUES[name])
-    d = np.abs(v[:, None] - vals[None, :])
-    code = np.argmin(d, axis=1)
-    ok = d[np.arange(len(v)), code] <= SNAP_TOL
-    if not np.all(ok):
-        i = int(np.argmin(ok))
-        raise PackError(
-            f"{name.upper()} value {float(v[i])!r} at anchor {i} is not one of {list(DISCRETE_VALUES[name])}"
-        )
-    return code.astype(np.uint8)
+def pack_scores(scores: Any, n: Optional[int] = None, metric_set: Any = None) -> bytes:
+    """Pack the sub-scores of N anchors into one ``3·N``-byte row (:meth:`.packing.Packing.pack`).
 
-
-def _metric(scores: Any, name: str, n: Optional[int]) -> np.ndarray:
-    v = scores[name] if isinstance(scores, dict) else getattr(scores, name)
-    v = np.asarray(v)
-    if v.dtype.kind not in "fiub":
-        raise PackError(f"{name.upper()} has non-numeric dtype {v.dtype}")
-    v = v.astype(np.float64)
-    if v.ndim != 1 or (n is not None and len(v) != n):
-        raise PackError(f"{name.upper()} has shape {tuple(np.shape(v))}, expected ({n if n is not None else 'N'},)")
-    if not np.all(np.isfinite(v)):
-        i = int(np.argmin(np.isfinite(v)))
-        raise PackError(f"{name.upper()} has a non-finite value at anchor {i}")
-    return v
-
-
-def pack_scores(scores: Any, n: Optional[int] = None) -> bytes:
-    """Pack the six sub-scores of N anchors into one ``3·N``-byte row.
-
-    scores: an object with attributes (or a dict with keys) nc, dac, ddc, ep, ttc, c, each (N,) numeric.
-    Discrete metrics must lie within 1e-6 of their value sets; EP within [-1e-6, 1 + 1e-6] (clipped to [0, 1]).
-    Raises :class:`PackError` naming the metric, the anchor and the value otherwise.
+    scores: an object with attributes (or a dict with keys) of the metric set's names, each (N,) numeric (v1.1, the
+    default: nc, dac, ddc, ep, ttc, c). Discrete metrics must lie within 1e-6 of their value sets; EP within
+    [-1e-6, 1 + 1e-6] (clipped to [0, 1]). Raises :class:`PackError` naming the metric, the anchor and the value.
     """
-    v = {m: _metric(scores, m, n) for m in METRICS}
-    n = len(v["nc"])
-    for m in METRICS:
-        if len(v[m]) != n:
-            raise PackError(f"{m.upper()} has {len(v[m])} values, NC has {n}")
-    flags = np.zeros(n, np.uint8)
-    for m, (bit, _) in FLAG_BITS.items():
-        flags |= (_codes(m, v[m]) << bit).astype(np.uint8)
-    ep = v["ep"]
-    if np.any(ep < -SNAP_TOL) or np.any(ep > 1 + SNAP_TOL):
-        i = int(np.argmax((ep < -SNAP_TOL) | (ep > 1 + SNAP_TOL)))
-        raise PackError(f"EP value {float(ep[i])!r} at anchor {i} is outside [0, 1]")
-    epq = np.rint(np.clip(ep, 0.0, 1.0) * EP_SCALE).astype("<u2")
-    return flags.tobytes() + epq.tobytes()
+    return packing_for(metric_set).pack(scores, n)
 
 
 def split_row(row: np.ndarray, n: int) -> Tuple[np.ndarray, np.ndarray]:
-    """(flags uint8 (N,), ep uint16 (N,)) views of one packed row (uint8 (3N,))."""
-    return row[:n], row[n : 3 * n].view("<u2")
+    """(flags uint8 (N,), EP word uint16 (N,)) views of one packed row (uint8 (3N,)); the same for every set."""
+    return Packing.split(row, n)
 
 
-def invalid_flags(flags: np.ndarray) -> np.ndarray:
+def invalid_flags(flags: np.ndarray, metric_set: Any = None) -> np.ndarray:
     """Boolean mask of flag bytes that no valid packing produces (reserved bit set or a 2-bit code of 3)."""
-    f = np.asarray(flags, np.uint8)
-    return ((f & RESERVED_MASK) != 0) | ((f & 0x03) == 0x03) | (((f >> 2) & 0x03) == 0x03)
+    return packing_for(metric_set).invalid(flags)
 
 
-def unpack_flags(flags: np.ndarray, ep_q: np.ndarray, dtype=np.float64) -> Dict[str, np.ndarray]:
-    """Decode packed arrays (any shape, same for both) into nc, dac, ddc, ep, ttc, c and pdms arrays of ``dtype``."""
-    f = np.asarray(flags, np.uint8)
-    out: Dict[str, np.ndarray] = {}
-    for m, (bit, width) in FLAG_BITS.items():
-        code = (f >> bit) & ((1 << width) - 1)
-        out[m] = np.asarray(DISCRETE_VALUES[m], np.float64)[np.minimum(code, len(DISCRETE_VALUES[m]) - 1)]
-    out["ep"] = np.asarray(ep_q, np.float64) / EP_SCALE
-    out["pdms"] = pdms(out["nc"], out["dac"], out["ep"], out["ttc"], out["c"])
-    res = {m: out[m].astype(dtype, copy=False) for m in METRICS}
-    res["pdms"] = out["pdms"].astype(dtype, copy=False)
-    return res
+def unpack_flags(
+    flags: np.ndarray, ep_q: np.ndarray, dtype=np.float64, metric_set: Any = None
+) -> Dict[str, np.ndarray]:
+    """Decode packed arrays (any shape, same for both) into the metric set's sub-scores and score (v1.1: nc, dac,
+    ddc, ep, ttc, c and pdms) as ``dtype`` arrays."""
+    return packing_for(metric_set).unpack(flags, ep_q, dtype)
 
 
 def pdms(nc, dac, ep, ttc, c):
@@ -319,10 +263,14 @@ def plan_shards(tokens: Iterable[str], shard_size: int) -> List[List[str]]:
 
 
 def make_header(
-    anchors: Anchors, scorer_version: str, tokens: List[str], shard_size: int, source_kind: str
+    anchors: Anchors, scorer_version: str, tokens: List[str], shard_size: int, source_kind: str, metric_set: Any = None
 ) -> Dict[str, Any]:
-    """The header of a cache planned for ``tokens`` (no paths, times or worker counts: it is reproducible)."""
-    return {
+    """The header of a cache planned for ``tokens`` (no paths, times or worker counts: it is reproducible).
+
+    metric_set: ``v1.1`` (default; the header is exactly the one every earlier cache has, with no ``metric_set``
+    field) or ``v2`` (adds ``metric_set: "v2"`` and v2's metric names and layout)."""
+    packing = packing_for(metric_set)
+    header = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
         "anchors": {
@@ -345,6 +293,13 @@ def make_header(
         },
         "source": {"kind": source_kind},
     }
+    if packing is not PACKING_V1_1:
+        ms = packing.metric_set
+        header["metric_set"] = ms.name
+        header["metrics"] = list(ms.names)
+        header["navsim_metric_names"] = dict(ms.navsim_names)
+        header["layout"] = packing.layout()
+    return header
 
 
 def check_header(header: Dict[str, Any], path: str) -> None:
@@ -358,9 +313,14 @@ def check_header(header: Dict[str, Any], path: str) -> None:
     for k in ("anchors", "num_anchors", "scorer_version", "layout", "plan"):
         if k not in header:
             raise CacheError(f"{path}: header field '{k}' missing")
-    if json.loads(json.dumps(header["layout"])) != json.loads(json.dumps(LAYOUT)):
+    try:
+        packing = packing_for(header.get("metric_set"))
+    except ValueError as e:
+        raise CacheError(f"{path}: header field 'metric_set': {e}") from None
+    if json.loads(json.dumps(header["layout"])) != json.loads(json.dumps(packing.layout())):
         raise CacheError(
-            f"{path}: header 'layout' differs from this build's packing layout (written by another version?)"
+            f"{path}: header 'layout' differs from this build's {packing.metric_set.name} packing layout (written by "
+            "another version?)"
         )
     n = header["num_anchors"]
     if not isinstance(n, int) or n < 1 or header["anchors"].get("shape", [None])[0] != n:

@@ -20,19 +20,8 @@ from ..common.safe_pickle import NUMPY_GLOBALS, builtin_globals
 from ..common.safe_pickle import RestrictedUnpickler as _Restricted
 from ..common.safe_pickle import UnsafePickleError  # noqa: F401  (re-exported: the one class)
 from .builder import BuildReport, CacheWriter
-from .format import (
-    DEFAULT_SHARD_SIZE,
-    METRICS,
-    NAVSIM_METRIC_NAMES,
-    CacheError,
-    PackError,
-    as_anchors,
-    atomic_write_bytes,
-    make_header,
-    pack_scores,
-    plan_shards,
-    unpack_flags,
-)
+from .format import DEFAULT_SHARD_SIZE, CacheError, PackError, as_anchors, atomic_write_bytes, make_header, plan_shards
+from .packing import PACKING_V1_1, Packing, packing_for
 
 #: the data builtins a score pickle may construct (also under Python 2's ``__builtin__`` name)
 _DATA_BUILTINS = (
@@ -110,11 +99,12 @@ def export_gtrs(cache_dir: str, out_path: str, dtype: str = "float32") -> int:
     if dtype not in ("float32", "float64"):
         raise CacheError(f"--dtype must be float32 or float64, got {dtype!r}")
     c = PDMSCache(cache_dir)
+    names = c.packing.metric_set.navsim_names
     out: Dict[str, Dict[str, np.ndarray]] = {}
     for toks, flags, ep in c.iter_shards():
-        vals = unpack_flags(flags, ep, np.dtype(dtype))
+        vals = c.packing.unpack(flags, ep, np.dtype(dtype))
         for r, t in enumerate(toks):
-            out[t] = {NAVSIM_METRIC_NAMES[m]: np.ascontiguousarray(vals[m][r]) for m in METRICS}
+            out[t] = {names[m]: np.ascontiguousarray(vals[m][r]) for m in c.packing.metrics}
     atomic_write_bytes(out_path, pickle.dumps(out, protocol=4))
     return len(out)
 
@@ -125,11 +115,16 @@ def import_gtrs(
     out_dir: str,
     shard_size: int = DEFAULT_SHARD_SIZE,
     scorer_version: str = "external:gtrs-pickle",
+    metric_set: Any = None,
 ) -> BuildReport:
     """Import a GTRS/Hydra-MDP score pickle as a cache for ``anchors`` (N must match the arrays' length).
 
-    Every token needs the six NAVSIM v1.1 metric names (others, e.g. v2's lane_keeping, are ignored); a token whose
-    entry is malformed or whose values fall outside their sets is recorded as failed with the reason.
+    metric_set ``v1.1`` (default): every token needs the six NAVSIM v1.1 metric names (others, e.g. v2's
+    lane_keeping, are ignored). ``v2``: the eight NAVSIM v2 one-stage names (no_at_fault_collisions,
+    drivable_area_compliance, driving_direction_compliance, traffic_light_compliance, ego_progress,
+    time_to_collision_within_bound, lane_keeping, history_comfort; a two_frame_extended_comfort or pdm_score entry is
+    ignored: the cache derives the EPDMS). A token whose entry is malformed or whose values fall outside their sets
+    is recorded as failed with the reason.
     """
     import time
 
@@ -145,7 +140,8 @@ def import_gtrs(
         raise CacheError(f"{pkl_path}: tokens must be strings, found {type(bad_keys[0]).__name__} {bad_keys[0]!r}")
     plan = plan_shards(data.keys(), shard_size)
     tokens = [t for ch in plan for t in ch]
-    header = make_header(a, scorer_version, tokens, shard_size, "gtrs-pickle")
+    packing = packing_for(metric_set)
+    header = make_header(a, scorer_version, tokens, shard_size, "gtrs-pickle", metric_set=packing.metric_set.name)
     with CacheWriter(out_dir, header, plan) as w:
         pending = w.pending()
         report = BuildReport(
@@ -160,7 +156,7 @@ def import_gtrs(
         for sid in pending:
             res: Dict[str, Any] = {}
             for t in plan[sid]:
-                res[t] = _pack_entry(data[t], a.num)
+                res[t] = _pack_entry(data[t], a.num, packing)
                 report.scenes_scored += 1
             w.commit(sid, res)
             report.shards_built += 1
@@ -169,22 +165,23 @@ def import_gtrs(
     return report
 
 
-def _pack_entry(entry: Any, n: int):
+def _pack_entry(entry: Any, n: int, packing: Packing = PACKING_V1_1):
     if not isinstance(entry, dict):
         return None, f"entry is {type(entry).__name__}, expected dict metric_name -> array"
-    missing = [NAVSIM_METRIC_NAMES[m] for m in METRICS if NAVSIM_METRIC_NAMES[m] not in entry]
+    names = packing.metric_set.navsim_names
+    missing = [names[m] for m in packing.metrics if names[m] not in entry]
     if missing:
-        hint = (
-            " (NAVSIM v2 EPDMS pickles have history_comfort, not v1.1 comfort)"
-            if "comfort" in missing and "history_comfort" in entry
-            else ""
-        )
+        hint = ""
+        if packing is PACKING_V1_1 and "comfort" in missing and "history_comfort" in entry:
+            hint = " (a NAVSIM v2 EPDMS pickle: it has history_comfort, not v1.1 comfort; import with --metric-set v2)"
+        elif packing is not PACKING_V1_1 and "comfort" in entry and "lane_keeping" not in entry:
+            hint = " (a NAVSIM v1.1 PDMS pickle: it has comfort and no lane_keeping; import with --metric-set v1.1)"
         return None, f"missing metric(s) {missing}{hint}"
     try:
-        scores = {m: np.asarray(entry[NAVSIM_METRIC_NAMES[m]]) for m in METRICS}
+        scores = {m: np.asarray(entry[names[m]]) for m in packing.metrics}
         for m, v in scores.items():
             if v.dtype.kind not in "fiub":
-                raise PackError(f"{NAVSIM_METRIC_NAMES[m]} has dtype {v.dtype}")
-        return pack_scores(scores, n), None
+                raise PackError(f"{names[m]} has dtype {v.dtype}")
+        return packing.pack(scores, n), None
     except PackError as e:
         return None, f"PackError: {e}"

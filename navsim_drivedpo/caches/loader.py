@@ -19,19 +19,17 @@ import numpy as np
 from .format import (
     HEADER_NAME,
     INDEX_NAME,
-    METRICS,
     CacheCorruptError,
     CacheError,
     check_header,
     check_index,
     index_problems,
     scene_hash_problems,
-    invalid_flags,
     read_json,
     sha256_file,
     split_row,
-    unpack_flags,
 )
+from .packing import header_metric_set, packing_for
 
 
 class PDMSCache:
@@ -72,6 +70,8 @@ class PDMSCache:
                 f"{problems[0]}{more}: the index does not describe this cache; run 'drivedpo cache verify {self.dir}'"
             )
         self.index = index
+        #: how rows are packed: the header's metric set (v1.1 unless the header says ``metric_set: "v2"``)
+        self.packing = packing_for(header_metric_set(self.header))
         self.num_anchors: int = int(self.header["num_anchors"])
         self.row_bytes = 3 * self.num_anchors
         self._shards: List[Dict[str, Any]] = sorted(index["shards"], key=lambda s: int(s["id"]))
@@ -102,6 +102,16 @@ class PDMSCache:
     @property
     def scorer_version(self) -> str:
         return self.header["scorer_version"]
+
+    @property
+    def metric_set(self) -> str:
+        """``"v1.1"`` (PDMS sub-scores) or ``"v2"`` (EPDMS one-stage sub-scores), from the header."""
+        return self.packing.metric_set.name
+
+    @property
+    def metrics(self) -> Tuple[str, ...]:
+        """The sub-score names of :meth:`get` (besides the score keys), in storage order."""
+        return self.packing.metrics
 
     @property
     def tokens(self) -> List[str]:
@@ -184,7 +194,7 @@ class PDMSCache:
         k, r = self._locate(token)
         row = np.array(self._map(k)[r])
         flags, ep = split_row(row, self.num_anchors)
-        bad = invalid_flags(flags)
+        bad = self.packing.invalid(flags)
         if bad.any():
             i = int(np.argmax(bad))
             raise CacheCorruptError(
@@ -198,9 +208,11 @@ class PDMSCache:
 
         NC, DDC ∈ {0, 0.5, 1}; DAC, TTC, C ∈ {0, 1}; EP ∈ [0, 1] (quantised to 1/65535);
         pdms = NC·DAC·(5·EP + 5·TTC + 2·C)/12. Raises KeyError naming the token and the cache directory.
+        A v2 cache (:attr:`metric_set`) gives nc, dac, ddc, tlc, ep, ttc, lk, hc, epdms and ``pdms`` = the EPDMS
+        (EP quantised to 1/32767): ``pdms`` is always the score the training targets use.
         """
         flags, ep = self.get_packed(token)
-        return unpack_flags(flags, ep, dtype)
+        return self.packing.unpack(flags, ep, dtype)
 
     def __getitem__(self, token: str) -> Dict[str, np.ndarray]:
         return self.get(token)
@@ -209,8 +221,9 @@ class PDMSCache:
         """Stacked sub-scores for a batch of tokens: dict of (B, N) arrays (same keys as :meth:`get`)."""
         packed = [self.get_packed(t) for t in tokens]
         if not packed:
-            return {k: np.zeros((0, self.num_anchors), dtype) for k in METRICS + ("pdms",)}
-        return unpack_flags(np.stack([p[0] for p in packed]), np.stack([p[1] for p in packed]), dtype)
+            score_keys = (self.packing.metric_set.score_name, "pdms")
+            return {k: np.zeros((0, self.num_anchors), dtype) for k in self.packing.metrics + score_keys}
+        return self.packing.unpack(np.stack([p[0] for p in packed]), np.stack([p[1] for p in packed]), dtype)
 
     def iter_shards(self) -> Iterable[Tuple[List[str], np.ndarray, np.ndarray]]:
         """Per recorded shard: (tokens, flags (S, N) uint8, ep (S, N) uint16), streaming (for stats / export)."""

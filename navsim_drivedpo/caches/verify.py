@@ -9,12 +9,8 @@ import numpy as np
 
 from .format import (
     BYTES_PER_ANCHOR,
-    DISCRETE_VALUES,
-    EP_SCALE,
-    FLAG_BITS,
     HEADER_NAME,
     INDEX_NAME,
-    METRICS,
     PDMS_TAU,
     SHARD_DIR,
     TMP_PREFIX,
@@ -28,7 +24,6 @@ from .format import (
     scene_hash_problems,
     sha256_file,
     shard_file,
-    unpack_flags,
 )
 
 
@@ -88,7 +83,7 @@ def verify_cache(
             problems.append(f"{path}: sha256 mismatch with index.json (corrupt shard)")
         if want:
             m = np.memmap(path, dtype=np.uint8, mode="r", shape=(len(e["tokens"]), row_bytes))
-            bad = invalid_flags(m[:, :n])
+            bad = invalid_flags(m[:, :n], header.get("metric_set"))
             if bad.any():
                 r, a = (int(x) for x in np.argwhere(bad)[0])
                 problems.append(
@@ -163,8 +158,11 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
 
     c = PDMSCache(cache_dir, allow_incomplete=True)
     n = c.num_anchors
-    counts = {m: np.zeros(len(DISCRETE_VALUES[m]), np.int64) for m in FLAG_BITS}
-    ep_hist = np.zeros(EP_SCALE + 1, np.int64)
+    pk = c.packing
+    ep_scale = pk.ep_scale
+    discrete = pk.discrete_values
+    counts = {m: np.zeros(len(discrete[m]), np.int64) for m in discrete}
+    ep_hist = np.zeros(ep_scale + 1, np.int64)
     pdms_bins = 10000
     pdms_hist = np.zeros(pdms_bins + 1, np.int64)
     below = 0
@@ -178,11 +176,13 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
             continue
         scenes += len(toks)
         shard_bytes += flags.size + 2 * ep.size
-        for m, (bit, width) in FLAG_BITS.items():
+        for m, (bit, width) in pk.flag_bits.items():
             code = (flags >> bit) & ((1 << width) - 1)
             counts[m] += np.bincount(code.reshape(-1), minlength=len(counts[m]))[: len(counts[m])]
-        ep_hist += np.bincount(ep.reshape(-1), minlength=EP_SCALE + 1)
-        p = unpack_flags(flags, ep)["pdms"]
+        for m, bit in pk.word_bits.items():
+            counts[m] += np.bincount(((ep >> bit) & 1).reshape(-1), minlength=2)[:2]
+        ep_hist += np.bincount((ep & ep_scale).reshape(-1), minlength=ep_scale + 1)
+        p = pk.unpack(flags, ep)["pdms"]
         below += int((p < tau).sum())
         pdms_sum += float(p.sum())
         best = p.max(axis=1)
@@ -200,20 +200,18 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
         cdf = np.cumsum(hist) / hist.sum()
         return {f"q{int(q * 100):02d}": float(np.searchsorted(cdf, q if q > 0 else 1e-12) / scale) for q in qs}
 
-    ep_vals = np.arange(EP_SCALE + 1) / EP_SCALE
+    ep_vals = np.arange(ep_scale + 1) / ep_scale
     metrics: Dict[str, Any] = {}
-    for m in METRICS:
+    for m in pk.metrics:
         if m == "ep":
             metrics[m] = {
                 "mean": float((ep_hist * ep_vals).sum() / pairs) if pairs else None,
-                **quantiles(ep_hist, EP_SCALE),
+                **quantiles(ep_hist, ep_scale),
                 "share_0": float(ep_hist[0] / pairs) if pairs else None,
                 "share_1": float(ep_hist[-1] / pairs) if pairs else None,
             }
         else:
-            metrics[m] = {
-                str(v): (float(counts[m][i] / pairs) if pairs else None) for i, v in enumerate(DISCRETE_VALUES[m])
-            }
+            metrics[m] = {str(v): (float(counts[m][i] / pairs) if pairs else None) for i, v in enumerate(discrete[m])}
     disk = _dir_bytes(c.dir)
     return {
         "cache_dir": c.dir,
@@ -223,6 +221,8 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
         "scorer_version": c.scorer_version,
         "vocab_sha256": c.vocab_hash,
         "interval_s": c.interval_s,
+        "metric_set": c.metric_set,
+        "score_name": pk.metric_set.score_name,
         "metrics": metrics,
         "pdms": {"mean": pdms_sum / pairs if pairs else None, **quantiles(pdms_hist, pdms_bins)},
         "tau": tau,
@@ -250,8 +250,7 @@ def format_stats(s: Dict[str, Any]) -> str:
         "",
         "  metric  distribution",
     ]
-    for m in METRICS:
-        d = s["metrics"][m]
+    for m, d in s["metrics"].items():
         if m == "ep":
             body = (
                 f"mean {f(d.get('mean'))}  "
@@ -263,7 +262,7 @@ def format_stats(s: Dict[str, Any]) -> str:
         lines.append(f"  {m.upper():<6}  {body}")
     p = s["pdms"]
     lines.append(
-        f"  {'PDMS':<6}  mean {f(p.get('mean'))}  "
+        f"  {s.get('score_name', 'pdms').upper():<6}  mean {f(p.get('mean'))}  "
         + "  ".join(f"{k} {f(v)}" for k, v in p.items() if k.startswith("q"))
     )
     lines += [
