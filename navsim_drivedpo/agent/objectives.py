@@ -167,7 +167,8 @@ class Objective:
     @staticmethod
     def score_targets(targets: Dict[str, Tensor], device: torch.device) -> Dict[str, Tensor]:
         """``{"nc", "dac", "ep", "ttc", "c"[, "ddc", "pdms"]}: (B, N)`` on ``device``."""
-        missing = [k for k in _REQUIRED_SCORES if f"score_{k}" not in targets]
+        # a v2 score source (scoring.metric_sets) gives score_pdms = EPDMS and no comfort C: the PDMS is enough
+        missing = [] if "score_lk" in targets else [k for k in _REQUIRED_SCORES if f"score_{k}" not in targets]
         if missing:
             raise KeyError(
                 f"compute_loss: targets lack per-anchor scores {['score_' + k for k in missing]}; set pdms_cache_path"

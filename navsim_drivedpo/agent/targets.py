@@ -12,6 +12,10 @@
   (``navsim_drivedpo.caches.PDMSCache(dir)`` is one; it is opened lazily, on the first lookup, from
   ``pdms_cache_path``).  ``ddc`` may be absent (then omitted); ``pdms`` absent is computed as
   NC * DAC * (5 EP + 5 TTC + 2 C) / 12.  A token the source lacks raises ``KeyError`` naming it.
+  A source of NAVSIM v2 one-stage sub-scores (a cache with ``metric_set == "v2"``, or rows with ``lk``) gives
+  ``score_nc``, ``score_dac``, ``score_ddc``, ``score_tlc``, ``score_ep``, ``score_ttc``, ``score_lk``,
+  ``score_hc``, ``score_epdms`` and ``score_pdms`` = the EPDMS: the distillation and DPO objectives read
+  ``score_pdms``, so they train on EPDMS unchanged (``scoring.metric_sets``).
   A source that knows its vocabulary (``vocab_hash``: a ``PDMSCache``) is checked against the agent's
   ``vocabulary_sha256`` (``anchors.vocabulary.vocabulary_hash``) on first use: a cache built for another
   vocabulary -- even one of the same size -- raises ``VocabularyMismatchError`` naming both hashes and files.
@@ -26,7 +30,8 @@ import torch
 from torch import Tensor
 
 from ..anchors.resample import interpolation_matrix, resample_poses
-from ..scoring.metrics import PDMS_INPUTS, pdms
+from ..scoring.metric_sets import get_metric_set
+from ..scoring.metrics import PDMS_INPUTS
 from ..scoring.metrics import SCORE_KEYS as _SCORE_KEYS
 from ._navsim import AbstractTargetBuilder
 
@@ -170,9 +175,12 @@ class ScoreTargetBuilder(AbstractTargetBuilder):
         if row is None:
             raise KeyError(f"no per-anchor PDM scores for token {token!r} in {self._describe()}")
         out: Dict[str, Tensor] = {}
-        for key in SCORE_KEYS:
+        ms = self._metric_set(row)
+        required = _REQUIRED if ms.name == "v1.1" else ms.score_inputs
+        keys = SCORE_KEYS if ms.name == "v1.1" else ms.names + (ms.score_name, "pdms")
+        for key in keys:
             if key not in row or row[key] is None:
-                if key in _REQUIRED:
+                if key in required:
                     raise KeyError(
                         f"per-anchor scores of token {token!r} lack {key!r} (have {sorted(row)}) in {self._describe()}"
                     )
@@ -185,6 +193,12 @@ class ScoreTargetBuilder(AbstractTargetBuilder):
                 )
             out[f"score_{key}"] = torch.from_numpy(arr.copy())
         if "score_pdms" not in out:
-            nc, dac, ep, ttc, c = (out[f"score_{k}"] for k in _REQUIRED)
-            out["score_pdms"] = pdms(nc, dac, ep, ttc, c)
+            out["score_pdms"] = ms.score({k: out[f"score_{k}"] for k in required})
         return out
+
+    def _metric_set(self, row: Any):
+        """The source's metric set (``PDMSCache.metric_set``), else v2 when the row has v2-only metrics."""
+        name = getattr(self.source, "metric_set", None)
+        if not isinstance(name, str):
+            name = "v2" if isinstance(row, dict) and "lk" in row and "c" not in row else "v1.1"
+        return get_metric_set(name)

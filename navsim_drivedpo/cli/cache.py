@@ -103,7 +103,9 @@ def _cmd_export(a) -> int:
 def _cmd_import(a) -> int:
     from ..caches.gtrs import import_gtrs
 
-    r = import_gtrs(a.file, a.anchors, a.out, shard_size=a.shard_size, scorer_version=a.scorer_version)
+    r = import_gtrs(
+        a.file, a.anchors, a.out, shard_size=a.shard_size, scorer_version=a.scorer_version, metric_set=a.metric_set
+    )
     print(_summary(r, "cache import-gtrs"))
     _print_failures(r.failed)
     return FAILURE if r.failed else OK
@@ -189,5 +191,11 @@ def register(sub) -> None:
     i.add_argument("--shard-size", type=positive_int, default=DEFAULT_SHARD_SIZE, metavar="S")
     i.add_argument(
         "--scorer-version", default="external:gtrs-pickle", help="recorded in the header (default %(default)s)"
+    )
+    i.add_argument(
+        "--metric-set",
+        choices=("v1.1", "v2"),
+        default="v1.1",
+        help="the pickle's metrics: NAVSIM v1.1 PDMS sub-scores (default) or NAVSIM v2 one-stage EPDMS sub-scores",
     )
     i.set_defaults(func=_cmd_import)
