@@ -1,4 +1,4 @@
-"""``drivedpo submit``: NAVSIM v1.1 leaderboard submission pickle: create, ``--check``, ``--convert``."""
+"""``drivedpo submit``: NAVSIM v1.1 / v2 leaderboard submission pickle: create, ``--check``, ``--convert``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,10 @@ def _cmd_submit(a) -> int:
 
     if a.check:
         expected = expected_tokens(a.scenes, a.split, a.split_tokens) if (a.split_tokens or a.scenes) else None
-        report = check_submission_file(a.check, expected)
+        expected_two = None
+        if a.stage_two_tokens or a.stage_two_scenes:
+            expected_two = expected_tokens(a.stage_two_scenes, None, a.stage_two_tokens)
+        report = check_submission_file(a.check, expected, expected_two)
         print(report.format())
         return OK if report.ok else FAILURE
     from ..common.outputs import check_output
@@ -45,6 +48,8 @@ def _cmd_submit(a) -> int:
         split=a.split,
         split_tokens=a.split_tokens,
         progress=not a.quiet,
+        navsim_format=a.format,
+        stage_two_scenes=a.stage_two_scenes,
     )
     print(report.format())
     print(f"wrote {a.out} ({report.num_tokens} tokens)")
@@ -52,7 +57,7 @@ def _cmd_submit(a) -> int:
 
 
 def register(sub) -> None:
-    s = sub.add_parser("submit", help="NAVSIM v1.1 leaderboard submission pickle: create, --check, --convert")
+    s = sub.add_parser("submit", help="NAVSIM v1.1 / v2 leaderboard submission pickle: create, --check, --convert")
     s.add_argument("--agent", metavar="CONFIG", help=AGENT_HELP + " (not privileged ones)")
     s.add_argument("--checkpoint")
     s.add_argument("--scenes", help="scene directory: the split's tokens and inputs")
@@ -66,6 +71,21 @@ def register(sub) -> None:
     s.add_argument("--split", help="split of the manifest to predict (e.g. test)")
     s.add_argument(
         "--split-tokens", metavar="FILE", help="the split's full token list, one per line (overrides the scene set)"
+    )
+    s.add_argument(
+        "--format",
+        choices=("v1.1", "v2"),
+        default="v1.1",
+        help="NAVSIM v1.1 ('predictions') or v2 (first_stage_predictions + second_stage_predictions); --check "
+        "reads either",
+    )
+    s.add_argument(
+        "--stage-two-scenes",
+        metavar="DIR",
+        help="v2: scene files of the second-stage frames (two-stage splits); omitted = no second stage",
+    )
+    s.add_argument(
+        "--stage-two-tokens", metavar="FILE", help="v2 --check: the second stage's full token list, one per line"
     )
     s.add_argument("--check", metavar="FILE", help="validate an existing submission (restricted unpickler)")
     s.add_argument(

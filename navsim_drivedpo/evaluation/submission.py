@@ -1,10 +1,16 @@
-"""NAVSIM v1.1 leaderboard submission pickles: create, validate (``--check``), convert.
+"""NAVSIM leaderboard submission pickles (v1.1 and v2): create, validate (``--check``), convert.
 
 The file is what NAVSIM v1.1's ``run_create_submission_pickle.py`` writes with ``pickle.dump``: a dict
 with exactly the keys ``team_name``, ``authors``, ``email``, ``institution``, ``country / region`` and
 ``predictions``, where ``predictions`` is a list with ONE dict ``{token: Trajectory}`` (token = the
 current-frame token).  NAVSIM's ``run_pdm_score_from_submission.py`` asserts the list has length 1 and
 fails unless every metric-cache token of the split is present, so we refuse to write an incomplete file.
+
+NAVSIM v2 (tags v2.0 … v2.2) replaces ``predictions`` by ``first_stage_predictions`` and
+``second_stage_predictions``, each a list with ONE dict ``{token: Trajectory}``: the first stage over the split's
+original frames, the second over the synthetic second-stage frames of a two-stage split (navhard); a split without
+a second stage has an empty second dict. Its ``run_pdm_score_from_submission.py`` asserts both lists have length 1.
+:func:`submission_format` tells the two apart by their keys; ``--check`` validates either.
 
 Pickles store classes by import path.  Inside a NAVSIM env, ``navsim_drivedpo.common.dataclasses`` *is*
 NAVSIM's, so the file holds ``navsim.common.dataclasses.Trajectory`` + nuPlan ``TrajectorySampling`` and
@@ -29,7 +35,9 @@ from .safe_pickle import ForeignObject, class_path, safe_load
 
 __all__ = [
     "SUBMISSION_KEYS",
+    "SUBMISSION_KEYS_V2",
     "METADATA_KEYS",
+    "submission_format",
     "SubmissionError",
     "CheckReport",
     "compute_predictions",
@@ -46,6 +54,11 @@ __all__ = [
 
 METADATA_KEYS = ("team_name", "authors", "email", "institution", "country / region")
 SUBMISSION_KEYS = METADATA_KEYS + ("predictions",)
+#: NAVSIM v2's prediction keys (first stage: the split's frames; second stage: synthetic frames of two-stage splits)
+STAGE_KEYS = ("first_stage_predictions", "second_stage_predictions")
+SUBMISSION_KEYS_V2 = METADATA_KEYS + STAGE_KEYS
+#: submission formats: NAVSIM v1.1 (``predictions``) and NAVSIM v2 (two stages)
+FORMATS = ("v1.1", "v2")
 NAVSIM_TRAJECTORY = "navsim.common.dataclasses.Trajectory"
 NUPLAN_SAMPLING = "nuplan.planning.simulation.trajectory.trajectory_sampling.TrajectorySampling"
 _LIST_MAX = 20
@@ -169,46 +182,84 @@ def check_predictions(
     return report
 
 
-def check_submission(sub: Any, expected: Optional[Iterable[str]] = None) -> CheckReport:
-    """Everything NAVSIM v1.1's submission scripts rely on: exact keys, metadata, one predictions dict."""
+def submission_format(sub: Any) -> str:
+    """``"v2"`` when the dict has one of NAVSIM v2's stage keys, else ``"v1.1"``."""
+    return "v2" if isinstance(sub, dict) and any(k in sub for k in STAGE_KEYS) else "v1.1"
+
+
+def _check_prediction_list(
+    sub: Dict[str, Any], key: str, expected: Optional[List[str]], report: CheckReport, navsim: str
+) -> None:
+    """One ``[{token: Trajectory}]`` entry of a submission (``predictions`` or a v2 stage)."""
+    preds = sub.get(key)
+    if key not in sub:
+        return
+    if not isinstance(preds, list) or not preds:
+        report.problems.append(
+            f"'{key}' must be a non-empty list of dicts (NAVSIM writes [{{token: Trajectory}}]), got "
+            f"{type(preds).__name__}"
+        )
+        return
+    if len(preds) > 1:
+        report.warnings.append(
+            f"'{key}' holds {len(preds)} dicts (a merged multi-seed file); NAVSIM {navsim}'s "
+            "run_pdm_score_from_submission.py asserts exactly one"
+        )
+    for i, p in enumerate(preds):
+        sub_report = check_predictions(p, expected)
+        pre = f"{key}[{i}]: " if len(preds) > 1 or key != "predictions" else ""
+        report.problems += [pre + x for x in sub_report.problems]
+        report.warnings += [pre + x for x in sub_report.warnings if pre + x not in report.warnings]
+        if key != STAGE_KEYS[1]:  # num_tokens counts the split's (first-stage) predictions
+            report.num_tokens = max(report.num_tokens, sub_report.num_tokens)
+        report.class_paths += [c for c in sub_report.class_paths if c not in report.class_paths]
+        report.missing = sorted(set(report.missing) | set(sub_report.missing))
+
+
+def check_submission(
+    sub: Any, expected: Optional[Iterable[str]] = None, expected_stage_two: Optional[Iterable[str]] = None
+) -> CheckReport:
+    """Everything NAVSIM's submission scripts rely on: exact keys, metadata, one predictions dict per entry.
+
+    The format (v1.1 ``predictions`` or v2 ``first_stage_predictions`` + ``second_stage_predictions``) is read
+    from the keys (:func:`submission_format`). ``expected``: the split's tokens (v2: the first stage's);
+    ``expected_stage_two``: v2's second-stage tokens (navhard's synthetic frames), checked when given."""
     report = CheckReport()
     if not isinstance(sub, dict):
         report.problems.append(f"a submission is a dict, got {type(sub).__name__}")
         return report
-    missing = [k for k in SUBMISSION_KEYS if k not in sub]
-    extra = [k for k in sub if k not in SUBMISSION_KEYS]
+    fmt = submission_format(sub)
+    keys = SUBMISSION_KEYS_V2 if fmt == "v2" else SUBMISSION_KEYS
+    navsim = "v2" if fmt == "v2" else "v1.1"
+    missing = [k for k in keys if k not in sub]
+    extra = [k for k in sub if k not in keys]
     if missing:
         report.problems.append(
-            f"missing keys {missing} (NAVSIM's keys: {list(SUBMISSION_KEYS)}; note 'country / region')"
+            f"missing keys {missing} (NAVSIM {navsim}'s keys: {list(keys)}; note 'country / region')"
         )
     if extra:
-        report.problems.append(f"unexpected keys {extra} (NAVSIM's keys: {list(SUBMISSION_KEYS)})")
+        why = " (a mix of v1.1 'predictions' and v2 stage keys)" if fmt == "v2" and "predictions" in extra else ""
+        report.problems.append(f"unexpected keys {extra}{why} (NAVSIM {navsim}'s keys: {list(keys)})")
     for k in METADATA_KEYS:
         if k in sub and (not isinstance(sub[k], str) or not sub[k].strip() or sub[k].strip() == "???"):
             report.problems.append(f"'{k}' must be a non-empty string, got {sub[k]!r}")
-    preds = sub.get("predictions")
-    if "predictions" not in sub:
-        return report
-    if not isinstance(preds, list) or not preds:
-        report.problems.append(
-            f"'predictions' must be a non-empty list of dicts (NAVSIM writes [{{token: Trajectory}}]), got "
-            f"{type(preds).__name__}"
-        )
-        return report
-    if len(preds) > 1:
-        report.warnings.append(
-            f"'predictions' holds {len(preds)} dicts (a merged multi-seed file); NAVSIM v1.1's "
-            "run_pdm_score_from_submission.py asserts exactly one"
-        )
     exp = list(expected) if expected is not None else None
-    for i, p in enumerate(preds):
-        sub_report = check_predictions(p, exp)
-        pre = f"predictions[{i}]: " if len(preds) > 1 else ""
-        report.problems += [pre + x for x in sub_report.problems]
-        report.warnings += [pre + x for x in sub_report.warnings if pre + x not in report.warnings]
-        report.num_tokens = max(report.num_tokens, sub_report.num_tokens)
-        report.class_paths += [c for c in sub_report.class_paths if c not in report.class_paths]
-        report.missing = sorted(set(report.missing) | set(sub_report.missing))
+    if fmt == "v1.1":
+        _check_prediction_list(sub, "predictions", exp, report, navsim)
+    else:
+        _check_prediction_list(sub, STAGE_KEYS[0], exp, report, navsim)
+        exp2 = list(expected_stage_two) if expected_stage_two is not None else None
+        second = sub.get(STAGE_KEYS[1])
+        if isinstance(second, list) and second and isinstance(second[0], dict):
+            if exp2 is None and second[0]:
+                report.warnings.append("second-stage completeness not checked (give --stage-two-tokens FILE)")
+            if exp2 is not None or second[0]:
+                _check_prediction_list(sub, STAGE_KEYS[1], exp2, report, navsim)
+        elif STAGE_KEYS[1] in sub:
+            report.problems.append(
+                f"'{STAGE_KEYS[1]}' must be a list with one dict token -> Trajectory (empty {{}} for a split "
+                f"without a second stage), got {type(second).__name__}"
+            )
     foreign = [c for c in report.class_paths if c.startswith("navsim_drivedpo.")]
     if foreign:
         report.warnings.append(
@@ -263,23 +314,45 @@ def compute_predictions(agent: Any, entries: Sequence[SceneEntry], progress: boo
 
 
 def build_submission(
-    predictions: Dict[str, Any], team_name: str, authors: str, email: str, institution: str, country: str
+    predictions: Dict[str, Any],
+    team_name: str,
+    authors: str,
+    email: str,
+    institution: str,
+    country: str,
+    navsim_format: str = "v1.1",
+    second_stage: Optional[Dict[str, Any]] = None,
 ) -> Dict[str, Any]:
-    """The dict NAVSIM writes (key order as NAVSIM's)."""
-    return {
+    """The dict NAVSIM writes (key order as NAVSIM's): v1.1 ``predictions``, or v2 ``first_stage_predictions``
+    (= ``predictions``) and ``second_stage_predictions`` (= ``second_stage``, empty when None)."""
+    if navsim_format not in FORMATS:
+        raise ValueError(f"submission format {navsim_format!r} is not one of {list(FORMATS)}")
+    if navsim_format == "v1.1" and second_stage:
+        raise ValueError("a NAVSIM v1.1 submission has no second stage (use the v2 format)")
+    sub = {
         "team_name": team_name,
         "authors": authors,
         "email": email,
         "institution": institution,
         "country / region": country,
-        "predictions": [predictions],
     }
+    if navsim_format == "v1.1":
+        sub["predictions"] = [predictions]
+    else:
+        sub["first_stage_predictions"] = [predictions]
+        sub["second_stage_predictions"] = [dict(second_stage or {})]
+    return sub
 
 
-def write_submission(path: str, submission: Dict[str, Any], expected: Optional[Iterable[str]] = None) -> CheckReport:
+def write_submission(
+    path: str,
+    submission: Dict[str, Any],
+    expected: Optional[Iterable[str]] = None,
+    expected_stage_two: Optional[Iterable[str]] = None,
+) -> CheckReport:
     """Validate, then pickle atomically. Raises :class:`SubmissionError` (nothing written) on any problem."""
     exp = list(expected) if expected is not None else None
-    report = check_submission(submission, exp)
+    report = check_submission(submission, exp, expected_stage_two)
     if not report.ok:
         if report.missing:
             atomic_write_text(path + ".missing_tokens.txt", "\n".join(report.missing) + "\n")
@@ -310,8 +383,14 @@ def create_submission(
     split_tokens: Optional[str] = None,
     initialize: bool = True,
     progress: bool = False,
+    navsim_format: str = "v1.1",
+    stage_two_scenes: Optional[Union[str, Sequence[str]]] = None,
 ) -> CheckReport:
-    """NAVSIM's ``run_create_submission_pickle`` on our scene files, plus validation before writing."""
+    """NAVSIM's ``run_create_submission_pickle`` on our scene files, plus validation before writing.
+
+    navsim_format ``v2`` writes NAVSIM v2's two-stage dict: the first stage over the split's scenes, the second
+    over ``stage_two_scenes`` (scene files of the second-stage frames; None = a split without a second stage,
+    written as an empty dict, as NAVSIM v2 does for navtest)."""
     from ..agent.protocol import input_kind_of
 
     if input_kind_of(agent) != "agent_input":
@@ -329,9 +408,18 @@ def create_submission(
     if initialize:
         agent.initialize()
     preds, failures = compute_predictions(agent, entries, progress=progress)
-    sub = build_submission(preds, team_name, authors, email, institution, country)
+    second: Optional[Dict[str, Any]] = None
+    expected_two: Optional[List[str]] = None
+    if stage_two_scenes is not None:
+        if navsim_format != "v2":
+            raise SubmissionError("second-stage scenes need the NAVSIM v2 submission format (--format v2)")
+        entries_two = select_scenes(stage_two_scenes, None)
+        expected_two = [e.token for e in entries_two]
+        second, failures_two = compute_predictions(agent, entries_two, progress=progress)
+        failures += failures_two
+    sub = build_submission(preds, team_name, authors, email, institution, country, navsim_format, second)
     try:
-        report = write_submission(out, sub, expected)
+        report = write_submission(out, sub, expected, expected_two)
     except SubmissionError as e:
         if failures:
             msg = "\n".join(f"  {t}: {err}" for t, err, _ in failures[:_LIST_MAX])
@@ -349,14 +437,16 @@ def load_submission(path: str) -> Any:
     return safe_load(path)
 
 
-def check_submission_file(path: str, expected: Optional[Iterable[str]] = None) -> CheckReport:
+def check_submission_file(
+    path: str, expected: Optional[Iterable[str]] = None, expected_stage_two: Optional[Iterable[str]] = None
+) -> CheckReport:
     try:
         sub = load_submission(path)
     except pickle.UnpicklingError as e:
         return CheckReport(problems=[f"{path}: {e}"])
     except (EOFError, ValueError, TypeError, AttributeError, ImportError, IndexError) as e:
         return CheckReport(problems=[f"{path}: not a readable pickle ({type(e).__name__}: {e})"])
-    return check_submission(sub, expected)
+    return check_submission(sub, expected, expected_stage_two)
 
 
 def convert_submission(path_in: str, path_out: str) -> CheckReport:
@@ -374,9 +464,11 @@ def convert_submission(path_in: str, path_out: str) -> CheckReport:
         raise SubmissionError(
             f"{path_in} is not a valid submission:\n" + "\n".join(f"  - {p}" for p in report.problems)
         )
-    for i, preds in enumerate(sub["predictions"]):
-        for token, traj in list(preds.items()):
-            if isinstance(traj, ForeignObject):
-                raise SubmissionError(f"{path_in}: {token} holds {class_path(traj)}, which is not importable here")
-            preds[token] = _as_output_trajectory(traj)
+    keys = STAGE_KEYS if submission_format(sub) == "v2" else ("predictions",)
+    for key in keys:
+        for preds in sub[key]:
+            for token, traj in list(preds.items()):
+                if isinstance(traj, ForeignObject):
+                    raise SubmissionError(f"{path_in}: {token} holds {class_path(traj)}, which is not importable here")
+                preds[token] = _as_output_trajectory(traj)
     return write_submission(path_out, sub)
