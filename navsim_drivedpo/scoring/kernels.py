@@ -1,4 +1,4 @@
-"""numba kernels of the scorer (backend ``"numba"``, :mod:`..simulation.backend`): ego box coordinates, the
+"""numba kernels of the scorer (backend ``"numba"``, :mod:`..simulation.backend`): the
 collision / TTC broad phase with its separating-axis test, the map raster look-up and the ego-area bit tests.
 
 Each kernel repeats the numpy path's arithmetic in the same order (no fast-math), so it returns the same
@@ -14,38 +14,10 @@ import math
 import numpy as np
 from numba import njit
 
-from ..common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER
+from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
 
 HIT, AMBIGUOUS_PAIR = 1, 2  # kinds of the contact records of :func:`contact_pairs`
 CHUNK = 8  # steps per bounding box of the broad phase
-_HALF_PI = np.pi / 2.0
-
-
-@njit(cache=True, nogil=True)
-def ego_coords(states: np.ndarray):
-    """(P, T, 11) states -> (P, T, 5, 2) box coordinates (:func:`.ego_geometry.ego_coords`) and the cosines and
-    sines of the headings, (P, T) each (reused by the collision metrics)."""
-    P, T = states.shape[0], states.shape[1]
-    out = np.empty((P, T, 5, 2))
-    cos = np.empty((P, T))
-    sin = np.empty((P, T))
-    lons = (HALF_LENGTH, -HALF_LENGTH, -HALF_LENGTH, HALF_LENGTH)  # FL, RL, RR, FR
-    lats = (HALF_WIDTH, HALF_WIDTH, -HALF_WIDTH, -HALF_WIDTH)
-    for p in range(P):
-        for t in range(T):
-            h = states[p, t, 2]
-            c, s = math.cos(h), math.sin(h)
-            cos[p, t], sin[p, t] = c, s
-            hl = h + _HALF_PI
-            cl, sl = math.cos(hl), math.sin(hl)
-            cx = states[p, t, 0] + REAR_AXLE_TO_CENTER * c
-            cy = states[p, t, 1] + REAR_AXLE_TO_CENTER * s
-            out[p, t, 4, 0] = cx
-            out[p, t, 4, 1] = cy
-            for k in range(4):
-                out[p, t, k, 0] = cx + ((lats[k] * cl) + (lons[k] * c))
-                out[p, t, k, 1] = cy + ((lats[k] * sl) + (lons[k] * s))
-    return out, cos, sin
 
 
 @njit(inline="always")

@@ -16,8 +16,9 @@ import shapely
 
 from ..scenes.metric_scene import MetricScene
 from ..simulation.backend import resolve_backend
-from ..simulation.pdm_simulator import simulate
+from ..simulation.pdm_simulator import simulate, simulate_with_boxes
 from ..simulation.trajectory_interpolation import candidates_to_global_states
+from .allocator import keep_freed_memory
 from .collisions import no_at_fault_collisions, time_to_collision
 from .comfort import comfort
 from .ego_areas import ego_areas
@@ -117,13 +118,11 @@ def score_proposals(
     """Simulate and score proposals given as (P, 41, 3) global reference poses. ``backend``: "numpy" (the
     reference) or "numba" (compiled hot loops, the same results); default from :func:`resolve_backend`."""
     backend = resolve_backend(backend)
-    states = simulate(global_poses, ctx.start_state, backend)
     if backend == "numba":
-        from .kernels import ego_coords as ego_coords_compiled
-
-        coords, cos, sin = ego_coords_compiled(states)
+        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state)
         trig = (cos, sin)
     else:
+        states = simulate(global_poses, ctx.start_state, backend)
         coords, trig = ego_coords(states), None
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig)
@@ -189,6 +188,7 @@ def score_candidates(
     """
     arr = validate_candidates(candidates, interval_s)
     backend = resolve_backend(backend)
+    keep_freed_memory()  # per-chunk arrays reuse freed pages instead of page-faulting (allocator.py)
     t0 = time.perf_counter()
     ctx = context if context is not None else ScoringContext.build(scene)
     ref = score_proposals(ctx, ctx.reference_poses[None], backend=backend)

@@ -94,7 +94,10 @@ class MapRaster:
             a, b = ring[:-1], ring[1:]
             n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / (cell / 2.0)).astype(int))
             rep = np.repeat(np.arange(len(a)), n + 1)
-            frac = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in n])
+            # np.linspace(0, 1, k + 1) of every edge at once, with linspace's arithmetic (j * (1 / k) + 0, last = 1)
+            first = np.cumsum(n + 1) - (n + 1)
+            frac = (np.arange(len(rep)) - np.repeat(first, n + 1)) * np.repeat(1.0 / n, n + 1) + 0.0
+            frac[first + n] = 1.0
             pts = a[rep] + (b[rep] - a[rep]) * frac[:, None]
             u = (pts[:, 0] - self.x0) / cell
             v = (pts[:, 1] - self.y0) / cell

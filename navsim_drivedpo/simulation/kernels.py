@@ -1,9 +1,11 @@
 """numba kernels of the PDM simulation (backend ``"numba"``, :mod:`.backend`): the curvature smoother of the
-LQR tracker's profile fit and the fused 40-step loop (LQR command + kinematic bicycle) per proposal.
+LQR tracker's profile fit and the fused 40-step loop (LQR command + kinematic bicycle + ego box) per proposal.
 
 Each kernel repeats the numpy path's operations in the same order (no fast-math, no contraction), so the
 results are the numpy path's except where a libm function differs from numpy's own SIMD implementation
-(``tan`` and ``atan2`` on AVX-512 builds of numpy: at most an ulp, the same spread as numpy across CPUs).
+(``tan`` and ``atan2`` on AVX-512 builds of numpy: at most an ulp, the same spread as numpy across CPUs) and
+the two ulp-level shortcuts of :func:`simulate_boxes` (angle wraps skipped below 1.5 rad, the box's lateral
+axis from the heading's own sine and cosine).
 The profile fit's matrix products stay in numpy (BLAS). Compiled on first use and cached on disk
 (``cache=True``).
 """
@@ -17,7 +19,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
-from ..common.vehicle import PACIFICA_WHEEL_BASE, REAR_AXLE_TO_CENTER
+from ..common.vehicle import HALF_LENGTH, HALF_WIDTH, PACIFICA_WHEEL_BASE, REAR_AXLE_TO_CENTER
 from .kinematic_bicycle import ACCEL_TAU, DT_MODEL, MAX_STEERING, STEERING_TAU
 from .lqr_tracker import (
     CURVATURE_RATE_PENALTY,
@@ -105,30 +107,76 @@ def _wrap(a):
     return math.atan2(math.sin(a), math.cos(a))
 
 
-@njit(cache=True, nogil=True)
-def simulate_loop(
+_WRAP_FREE = 1.5  # |a| below this: wrap(a) is a itself up to its last bit (see simulate_boxes)
+
+
+@njit(inline="always")
+def _wrap_small(a):
+    """``wrap(a)`` = atan2(sin a, cos a) for |a| >= _WRAP_FREE; ``a`` itself below (what the wrap returns there
+    up to an ulp of a: sin, cos and atan2 are each within an ulp, and the angle is already principal)."""
+    if abs(a) < _WRAP_FREE:
+        return a
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(inline="always")
+def _boxes(out, cos, sin, p, t, x, y, c, s):
+    """Ego box of the state (x, y, heading cos c, sin s) into out[p, t] (FL, RL, RR, FR, CENTER), as
+    :func:`..scoring.ego_geometry.ego_coords`, with cos(h + pi/2), sin(h + pi/2) taken as -sin h, cos h."""
+    cos[p, t] = c
+    sin[p, t] = s
+    cl, sl = -s, c
+    cx = x + REAR_AXLE_TO_CENTER * c
+    cy = y + REAR_AXLE_TO_CENTER * s
+    out[p, t, 4, 0] = cx
+    out[p, t, 4, 1] = cy
+    out[p, t, 0, 0] = cx + ((HALF_WIDTH * cl) + (HALF_LENGTH * c))
+    out[p, t, 0, 1] = cy + ((HALF_WIDTH * sl) + (HALF_LENGTH * s))
+    out[p, t, 1, 0] = cx + ((HALF_WIDTH * cl) + (-HALF_LENGTH * c))
+    out[p, t, 1, 1] = cy + ((HALF_WIDTH * sl) + (-HALF_LENGTH * s))
+    out[p, t, 2, 0] = cx + ((-HALF_WIDTH * cl) + (-HALF_LENGTH * c))
+    out[p, t, 2, 1] = cy + ((-HALF_WIDTH * sl) + (-HALF_LENGTH * s))
+    out[p, t, 3, 0] = cx + ((-HALF_WIDTH * cl) + (HALF_LENGTH * c))
+    out[p, t, 3, 1] = cy + ((-HALF_WIDTH * sl) + (HALF_LENGTH * s))
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def simulate_boxes(
     poses: np.ndarray, ref_sin: np.ndarray, ref_cos: np.ndarray, v_prof: np.ndarray, k_prof: np.ndarray, start
-) -> np.ndarray:
-    """(P, 41, 3) reference poses, their heading sines/cosines (P, 41), profiles (P, 40) and the (11,) start
-    state -> (P, 41, 11) states: :meth:`.lqr_tracker.BatchLQRTracker.command` then
-    :func:`.kinematic_bicycle.propagate` for t = 1..40, one proposal at a time."""
+):
+    """:meth:`.lqr_tracker.BatchLQRTracker.command` then :func:`.kinematic_bicycle.propagate` for t = 1..40, one
+    proposal at a time, fused with the ego boxes: (P, 41, 3) reference poses, their heading sines/cosines
+    (P, 41), profiles (P, 40) and the (11,) start state -> states states (P, T, 11), box coordinates (P, T, 5, 2)
+    and the heading cosines and sines (P, T), which the pose update needs anyway (4 fewer sin/cos per state).
+
+    Two shortcuts leave the result within an ulp per operation of the numpy path's (as the libm / SIMD
+    differences of ``tan`` and ``atan2`` do already): the LQR's two angle wraps are skipped where the angle is
+    below 1.5 rad (_wrap_small: 6 of the 9 transcendental calls of a step), and the box's lateral axis is
+    (-sin h, cos h) instead of (cos(h + pi/2), sin(h + pi/2)) (the sum h + pi/2 is itself rounded)."""
     P, T = poses.shape[0], poses.shape[1]
     n_prof = v_prof.shape[1]
     out = np.empty((P, T, 11))
+    coords = np.empty((P, T, 5, 2))
+    cos = np.empty((P, T))
+    sin = np.empty((P, T))
     curv = np.empty(HORIZON)
     b_lon = HORIZON * DT
     inverse = -1 / (b_lon * Q_LON * b_lon + R_LON)
     dt = DT_MODEL
     ka = dt / (dt + ACCEL_TAU)
     ks = dt / (dt + STEERING_TAU)
+    c0, s0 = math.cos(start[2]), math.sin(start[2])
+    tan0 = math.tan(start[7])
     for p in range(P):
         for c in range(11):
             out[p, 0, c] = start[c]
-        tan_steer = math.tan(start[7])  # tan of the current steering angle, carried from the previous step
+        _boxes(coords, cos, sin, p, 0, start[0], start[1], c0, s0)
+        tan_steer = tan0  # tan of the current steering angle, carried from the previous step
+        ch, sh = c0, s0  # cos, sin of the current heading
+        x, y, h, v = start[0], start[1], start[2], start[3]
+        a, steer, omega = start[5], start[7], start[9]
         for t in range(1, T):
             k = t - 1
-            x, y, h, v = out[p, k, 0], out[p, k, 1], out[p, k, 2], out[p, k, 3]
-            a, steer, omega = out[p, k, 5], out[p, k, 7], out[p, k, 9]
             # --- LQR command (BatchLQRTracker.command)
             ridx = min(k + HORIZON, n_prof - 1)
             v_ref = v_prof[p, ridx]
@@ -139,12 +187,11 @@ def simulate_loop(
                 ex = x - poses[p, k, 0]
                 ey = y - poses[p, k, 1]
                 e_lat = -ex * ref_sin[p, k] + ey * ref_cos[p, k]
-                e_head = _wrap(h - poses[p, k, 2])
+                e_head = _wrap_small(h - poses[p, k, 2])
                 length = ridx - k
                 for j in range(HORIZON):
                     curv[j] = k_prof[p, k + j] if j < length else k_prof[p, ridx]
                 accel = inverse * b_lon * Q_LON * (1.0 * v + 0.0 - v_ref)
-                # lateral (BatchLQRTracker._lateral)
                 pp = 0.0
                 q = 0.0
                 r = 0.0
@@ -170,11 +217,8 @@ def simulate_loop(
                     g0 = g0 + aj * g1
                     g1 = g1 + gamma
                 x0 = ((e_lat + pp * e_head) + q * steer) + g0
-                x1 = _wrap((e_head + r * steer) + g1)
-                # x2 = wrap(steer) only enters as bq2 * x2 with bq2 = b2 * 0.0 = +0.0: a zero with the sign of
-                # x2, which is the sign of steer while |steer| < pi / 2 (steering is clipped to pi / 3), so the
-                # product is bit-identical with steer in place of x2 (saves sin, cos and atan2 per step)
-                x2 = steer if abs(steer) < 1.5 else _wrap(steer + 0.0)
+                x1 = _wrap_small((e_head + r * steer) + g1)
+                x2 = steer if abs(steer) < 1.5 else _wrap(steer + 0.0)  # enters times +0.0 only: bit-identical
                 bq0, bq1, bq2 = b0 * _Q0, b1 * _Q1, b2 * _Q2
                 inv = -1 / (((bq0 * b0 + bq1 * b1) + bq2 * b2) + R_LAT)
                 tail = (bq0 * x0 + bq1 * x1) + bq2 * x2
@@ -184,22 +228,29 @@ def simulate_loop(
             ideal_steer = dt * rate + steer
             steer_f = ks * (ideal_steer - steer) + steer
             steer_rate = (steer_f - steer) / dt
-            out[p, t, 0] = x + (v * math.cos(h)) * dt
-            out[p, t, 1] = y + (v * math.sin(h)) * dt
-            out[p, t, 2] = (h + (v * tan_steer / PACIFICA_WHEEL_BASE) * dt + _PI) % _TWO_PI - _PI
+            x_new = x + (v * ch) * dt
+            y_new = y + (v * sh) * dt
+            h_new = (h + (v * tan_steer / PACIFICA_WHEEL_BASE) * dt + _PI) % _TWO_PI - _PI
             v_new = v + a_new * dt
-            out[p, t, 3] = v_new
-            out[p, t, 4] = 0.0
             s_new = min(max(steer + steer_rate * dt, -MAX_STEERING), MAX_STEERING)
-            out[p, t, 7] = s_new
             tan_steer = math.tan(s_new)
             w_new = v_new * tan_steer / PACIFICA_WHEEL_BASE
-            out[p, t, 9] = w_new
+            out[p, t, 0] = x_new
+            out[p, t, 1] = y_new
+            out[p, t, 2] = h_new
+            out[p, t, 3] = v_new
+            out[p, t, 4] = 0.0
             out[p, t, 5] = a_new
             out[p, t, 6] = 0.0
-            out[p, t, 10] = (w_new - omega) / dt
+            out[p, t, 7] = s_new
             out[p, t, 8] = steer_rate
-    return out
+            out[p, t, 9] = w_new
+            out[p, t, 10] = (w_new - omega) / dt
+            ch, sh = math.cos(h_new), math.sin(h_new)
+            _boxes(coords, cos, sin, p, t, x_new, y_new, ch, sh)
+            x, y, h, v = x_new, y_new, h_new, v_new
+            a, steer, omega = a_new, s_new, w_new
+    return out, coords, cos, sin
 
 
 @intrinsic

@@ -26,16 +26,23 @@ def initial_state_array(rear_axle: np.ndarray, velocity: np.ndarray, acceleratio
     return s
 
 
+def simulate_with_boxes(reference_poses: np.ndarray, start_state: np.ndarray):
+    """The compiled simulation (backend "numba") fused with the ego boxes: (P, 41, 3) global reference poses,
+    (11,) start state -> states (P, 41, 11), box coordinates (P, 41, 5, 2) and the heading cosines and sines
+    (P, 41) (:func:`.kernels.simulate_boxes`)."""
+    from .kernels import simulate_boxes
+
+    poses = np.ascontiguousarray(reference_poses, dtype=np.float64)
+    v_prof, k_prof, sin, cos = fit_profiles_compiled(poses)
+    start = np.ascontiguousarray(start_state, dtype=np.float64)
+    return simulate_boxes(poses, sin, cos, v_prof, k_prof, start)
+
+
 def simulate(reference_poses: np.ndarray, start_state: np.ndarray, backend: Optional[str] = None) -> np.ndarray:
     """(P, 41, 3) global reference poses, (11,) start state -> (P, 41, 11) simulated states. ``backend``: see
     :func:`.backend.resolve_backend` (numba: one fused compiled loop over proposals and steps)."""
     if resolve_backend(backend) == "numba":
-        from .kernels import simulate_loop
-
-        poses = np.ascontiguousarray(reference_poses, dtype=np.float64)
-        v_prof, k_prof, sin, cos = fit_profiles_compiled(poses)
-        start = np.ascontiguousarray(start_state, dtype=np.float64)
-        return simulate_loop(poses, sin, cos, v_prof, k_prof, start)
+        return simulate_with_boxes(reference_poses, start_state)[0]
     P, T, _ = reference_poses.shape
     tracker = BatchLQRTracker(reference_poses)
     out = np.empty((P, T, STATE_SIZE))
