@@ -9,7 +9,7 @@ See docs/scene_model.md for the field table, and docs/pdms.md §2, §6, §7 for 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -129,6 +129,8 @@ class MetricScene:
         global; R >= 41 (NAVSIM stores 51). reference_origin: "pdm_closed", "expert" or "navsim".
     human_trajectory: (8, 3) human future rear-axle poses at 0.5 s .. 4.0 s in the EGO frame.
     family: scenario family name ('' for imported scenes). extra: free-form JSON metadata.
+    v2: optional NAVSIM v2 block (:class:`.v2_block.V2Block`: ego history, human trajectory, previous
+        frame) for the extended PDM score; None for v1.1-only scenes.
     """
 
     token: str
@@ -146,3 +148,4 @@ class MetricScene:
     map_radius: float = 100.0
     family: str = ""
     extra: Dict = field(default_factory=dict)
+    v2: Optional[Any] = None

@@ -305,6 +305,11 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         if c in cols:
             ref[:, j] = states[:, cols.index(c)]
     human = _reference_as_human(ref, rear)
+    v2 = None
+    if "navsim_v2" in d:  # optional NAVSIM v2 block (scenes/v2_block.py); absent in v1.1 files
+        from .v2_block import v2_block_from_json
+
+        v2 = v2_block_from_json(d["navsim_v2"], path, int(time_us))
     return MetricScene(
         token=token,
         log_name=log_name,
@@ -321,6 +326,7 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         map_radius=radius,
         family=family,
         extra={"human_from": "reference", "description": description, "source": "pdm-scene/1"},
+        v2=v2,
     )
 
 
@@ -386,7 +392,7 @@ def scene_to_json_dict(m: MetricScene) -> Dict[str, Any]:
                     }
                 )
         frames.append(fr)
-    return {
+    out = {
         "format": FORMAT,
         "name": m.token,
         "token": m.token,
@@ -422,6 +428,11 @@ def scene_to_json_dict(m: MetricScene) -> Dict[str, Any]:
             "states": np.asarray(m.reference).tolist(),
         },
     }
+    if getattr(m, "v2", None) is not None:
+        from .v2_block import v2_block_to_json
+
+        out["navsim_v2"] = v2_block_to_json(m.v2)
+    return out
 
 
 def load_metric_scene(path: str) -> MetricScene:

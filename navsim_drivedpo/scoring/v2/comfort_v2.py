@@ -1,0 +1,97 @@
+"""NAVSIM v2.2 comfort: history comfort (HC) checks and the two-frame extended comfort (EC) (docs/pdms_v2.md).
+
+v2.2's ``ego_is_comfortable`` differs from v1.1's (scoring/comfort.py): the longitudinal / lateral
+accelerations are those of the box centre (rear-axle acceleration + d * (omega^2 + alpha) on x, d = 1.461 m,
+as NAVSIM's ``get_acceleration_shifted`` writes it), smoothed with a window of 8 (not the whole series);
+the jerks use a window of 15 for the derivative. EC compares four features of two overlapping series by
+their RMS difference. Both reuse the exact Savitzky-Golay matrices of scoring/comfort.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...common.vehicle import REAR_AXLE_TO_CENTER
+from ..comfort import JERK, LAT_ACC, LON_ACC, LON_JERK, YAW_ACC, YAW_RATE, _phase_unwrap, _sg, _within
+
+#: EC thresholds (inclusive): RMS differences of acceleration, jerk, yaw rate, yaw acceleration
+EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL = 0.7, 0.5, 0.1, 0.1
+INTERVAL_S = 0.1
+
+
+def _time_delta(n_time: int) -> float:
+    t = np.arange(0, n_time).astype(np.float64) * INTERVAL_S
+    return float(np.diff(t).mean())
+
+
+def _center_acc(states: np.ndarray):
+    """(ax, ay) of the box centre as NAVSIM's ``state_array_to_center_state_array``."""
+    w, al = states[..., 9], states[..., 10]
+    d = REAR_AXLE_TO_CENTER
+    ax = (states[..., 5] + d * w**2) + d * al
+    ay = (states[..., 6] + 0.0 * w**2) + 0.0 * al
+    return ax, ay
+
+
+def _jerk(acc: np.ndarray, n_time: int, dx: float) -> np.ndarray:
+    smooth = np.round(_sg(acc, 8, 2), 8)
+    return np.round(_sg(smooth, 15, 2, 1, dx), 8)
+
+
+def comfort_checks_v2(states: np.ndarray) -> np.ndarray:
+    """(P, T, 11) -> (P, 6) booleans (lon acc, lat acc, jerk, lon jerk, yaw acc, yaw rate), v2.2 semantics."""
+    n_time = states.shape[1]
+    dx = _time_delta(n_time)
+    cax, cay = _center_acc(states)
+    lon = np.round(_sg(cax, 8, 2), 8)
+    lat = np.round(_sg(cay, 8, 2), 8)
+    mag_jerk = _jerk(np.hypot(states[..., 5], states[..., 6]), n_time, dx)
+    lon_jerk = _jerk(cax, n_time, dx)
+    uh = _phase_unwrap(states[..., 2])
+    yaw_acc = np.round(_sg(uh, 5, 3, 2, dx), 8)
+    yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
+    return np.stack(
+        [
+            _within(lon, *LON_ACC),
+            _within(lat, -LAT_ACC, LAT_ACC),
+            _within(mag_jerk, -JERK, JERK),
+            _within(lon_jerk, -LON_JERK, LON_JERK),
+            _within(yaw_acc, -YAW_ACC, YAW_ACC),
+            _within(yaw_rate, -YAW_RATE, YAW_RATE),
+        ],
+        axis=-1,
+    )
+
+
+def _ec_features(states: np.ndarray, dx: float):
+    n_time = states.shape[1]
+    mag = np.hypot(states[..., 5], states[..., 6])
+    acc = np.round(_sg(mag, 8, 2), 8)
+    jerk = _jerk(mag, n_time, dx)
+    uh = _phase_unwrap(states[..., 2])
+    yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
+    yaw_accel = np.round(_sg(uh, 5, 2, 2, dx), 8)
+    return acc, jerk, yaw_rate, yaw_accel
+
+
+def _rms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.mean(x**2, axis=1))
+
+
+def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overlap_start: int) -> np.ndarray:
+    """EC of (P, 41, 11) current simulated states against one (41, 11) previous-frame series: the states
+    ``current[:, :-k]`` and ``previous[k:]`` (k = ``overlap_start``) cover the same absolute times.
+    Returns (P,) float 1.0 / 0.0."""
+    k = int(overlap_start)
+    cur = current[:, :-k]
+    prev = np.broadcast_to(previous[k:][None], cur.shape)
+    n = cur.shape[1]
+    t = np.arange(n) * INTERVAL_S
+    dx = float(np.diff(t).mean())
+    f1 = _ec_features(cur, dx)
+    f2 = _ec_features(np.ascontiguousarray(prev[:1]), dx)
+    thresholds = (EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL)
+    ok = np.ones(len(cur), dtype=bool)
+    for a, b, th in zip(f1, f2, thresholds):
+        ok &= _rms(a - b) <= th
+    return ok.astype(np.float64)

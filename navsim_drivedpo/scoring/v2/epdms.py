@@ -1,0 +1,418 @@
+"""NAVSIM v2.2's extended PDM score (EPDMS) of N candidates, vectorized (docs/pdms_v2.md).
+
+One-stage, non-reactive traffic (NAVSIM's ``LogReplayTrafficAgents``): every candidate is scored as NAVSIM's
+``pdm_score`` scores it alone, in a two-proposal batch with the PDM-Closed reference, with the human-agent
+filter (``PDMScorerConfig.human_penalty_filter = True``, original frames only) and, when the scene carries
+the previous frame's simulated states, the two-frame extended comfort that the one-stage script adds in
+``compute_final_scores``. The simulation, ego areas, NC, TTC machinery and raw progress are the v1.1 ones
+(scoring/pdm_scorer.py, collisions.py); v2 differs in:
+
+* the observation: objects whose box touches the ego box at t = 0 are removed for all steps (log replay),
+  and it ends at 4.0 s (41 steps), so TTC looks at t = 0..3.1 s only;
+* DDC ignores steps whose box centre lies inside an INTERSECTION, and is multiplicative;
+* TLC (red-light lane connectors on the route, 2 Hz states held for 0.5 s), LK, HC (v2.2 comfort on the ego
+  history followed by the candidate), EC;
+* EP = clip(raw / max(adj_ref, adj), 0, 1) when that maximum exceeds 5 m, else 1 (adj = raw x the product
+  of the four multiplicative metrics); no zeroing of EP when a multiplier is 0;
+* EPDMS = NC * DAC * DDC * TLC * (5 EP + 5 TTC + 2 LK + 2 HC [+ 2 EC]) / (14 [+ 2]).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+import shapely
+
+from ...common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER, footprint_round_trip
+from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
+from ...simulation.backend import resolve_backend
+from ...simulation.pdm_simulator import simulate
+from ...simulation.trajectory_interpolation import _interp_linear, candidates_to_global_states, principal_value
+from ..collisions import no_at_fault_collisions, time_to_collision
+from ..ego_areas import ego_areas
+from ..ego_geometry import box_corners, ego_coords
+from ..pdm_scorer import _progress, validate_candidates
+from ..scene_context import ScoringContext
+from .comfort_v2 import comfort_checks_v2, two_frame_extended_comfort
+
+NUM_STEPS = 41  # v2.2 observation and proposal: 0..4.0 s
+TTC_LAST_STEP = 31  # num_poses - max(TTC offsets) = 40 - 9
+PROGRESS_THRESHOLD = 5.0
+DDC_HORIZON = 10
+DDC_COMPLIANCE, DDC_VIOLATION = 2.0, 6.0
+LK_DEVIATION = 0.5  # m (strict >)
+LK_STEPS = int(np.ceil(2.0 / 0.1))  # 20 consecutive (non-intersection) steps
+TL_HOLD = 5  # traffic-light status of the 2 Hz frame, held for 5 steps of 0.1 s
+HISTORY_STEP_US = 100000
+MAX_CHUNK = 8192
+
+#: EPDMS weights (WeightedMetricIndex order: EP, TTC, LK, HC, EC)
+WEIGHTED_V2 = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}
+MULTIPLIERS_V2 = ("nc", "dac", "ddc", "tlc")
+#: metrics the human-agent filter may reset to 1 (every PDMResults column but the aggregates)
+FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
+PER_PROPOSAL = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "progress_raw")
+#: NAVSIM v2 PDMResults names / CSV columns
+NAVSIM_NAMES_V2 = {
+    "nc": "no_at_fault_collisions",
+    "dac": "drivable_area_compliance",
+    "ddc": "driving_direction_compliance",
+    "tlc": "traffic_light_compliance",
+    "ep": "ego_progress",
+    "ttc": "time_to_collision_within_bound",
+    "lk": "lane_keeping",
+    "hc": "history_comfort",
+    "ec": "two_frame_extended_comfort",
+    "score": "score",
+}
+
+
+@dataclass
+class EPDMScores:
+    """Per-candidate v2.2 results (N,), float64, NAVSIM v2 ``PDMResults`` semantics after the human filter.
+
+    nc {0, .5, 1}, dac {0, 1}, ddc {0, .5, 1}, tlc {0, 1}: multiplicative; ep [0, 1], ttc, lk, hc, ec {0, 1}
+    weighted (ec NaN when there is no previous frame); score: EPDMS (NAVSIM's ``score`` column);
+    progress_raw [m]. ``unfiltered``: the metrics before the human filter; ``human``, ``reference``: the
+    human trajectory's and the reference's own metrics; ``filtered``: the metric names the filter reset.
+    """
+
+    nc: np.ndarray
+    dac: np.ndarray
+    ddc: np.ndarray
+    tlc: np.ndarray
+    ep: np.ndarray
+    ttc: np.ndarray
+    lk: np.ndarray
+    hc: np.ndarray
+    ec: np.ndarray
+    score: np.ndarray
+    progress_raw: np.ndarray
+    unfiltered: Dict[str, np.ndarray] = field(default_factory=dict)
+    human: Dict[str, float] = field(default_factory=dict)
+    reference: Dict[str, float] = field(default_factory=dict)
+    filtered: List[str] = field(default_factory=list)
+    states: Optional[np.ndarray] = None
+    seconds: float = 0.0
+
+    def as_dict(self) -> Dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "score")}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# per-scene preparation
+# ---------------------------------------------------------------------------------------------------------
+
+
+def ego_box_at_start(scene: MetricScene) -> np.ndarray:
+    """(4, 2) corners of ``metric_cache.ego_state.car_footprint.oriented_box`` (centre 1.461 m ahead of the
+    footprint rear axle)."""
+    x, y = footprint_round_trip(float(scene.ego.rear_axle[0]), float(scene.ego.rear_axle[1]), scene.ego.rear_axle[2])
+    h = float(scene.ego.rear_axle[2])
+    center = np.array([x + REAR_AXLE_TO_CENTER * np.cos(h), y + REAR_AXLE_TO_CENTER * np.sin(h)])
+    return box_corners(center, np.array(h), np.array(2.0 * HALF_LENGTH), np.array(2.0 * HALF_WIDTH))
+
+
+def log_replay_scene(scene: MetricScene) -> MetricScene:
+    """The scene as NAVSIM v2.2's ``LogReplayTrafficAgents.simulate_environment`` hands it to the scorer:
+    objects whose box intersects (touching counts) the initial ego box at step 0 are dropped from every step.
+    Returns ``scene`` itself when nothing is dropped."""
+    o = scene.objects
+    if len(o) == 0:
+        return scene
+    at0 = np.flatnonzero(o.present[:, 0])
+    if len(at0) == 0:
+        return scene
+    ego = shapely.Polygon(ego_box_at_start(scene))
+    corners = box_corners(o.poses[at0, 0, :2], o.poses[at0, 0, 2], o.sizes[at0, 0], o.sizes[at0, 1])
+    hit = shapely.intersects(ego, shapely.polygons(corners))
+    if not hit.any():
+        return scene
+    keep = np.ones(len(o), dtype=bool)
+    keep[at0[hit]] = False
+    idx = np.flatnonzero(keep)
+    objects = TrackedObjects(
+        [o.tokens[i] for i in idx],
+        [o.types[i] for i in idx],
+        o.present[idx],
+        o.poses[idx],
+        o.velocities[idx],
+        o.sizes[idx],
+    )
+    return dataclasses.replace(scene, objects=objects)
+
+
+def red_light_steps(scene: MetricScene) -> Dict[int, np.ndarray]:
+    """{map polygon index: steps (0..40) at which it is a red light}, NAVSIM v2.2's traffic-light
+    occupancy: lane connectors listed red whose id is an on-route lane, with the status of the 2 Hz frame
+    (step 5 * (t // 5)) held for its 0.5 s."""
+    route = set(scene.route_lane_ids)
+    index = {}
+    for i, (tok, layer) in enumerate(zip(scene.map.tokens, scene.map.layers)):
+        if layer in LANE_LAYERS and tok in route and tok not in index:
+            index[tok] = i
+    steps: Dict[int, List[int]] = {}
+    red = scene.red_light_lane_connectors
+    for t in range(NUM_STEPS):
+        k = TL_HOLD * (t // TL_HOLD)
+        for tok in red[k] if k < len(red) else []:
+            i = index.get(str(tok))
+            if i is not None and (not steps.get(i) or steps[i][-1] != t):
+                steps.setdefault(i, []).append(t)
+    return {i: np.array(s, dtype=np.int64) for i, s in steps.items()}
+
+
+def history_states(scene: MetricScene) -> Optional[np.ndarray]:
+    """(H, 11) ego-history states NAVSIM v2.2 pads the candidates with for HC, or None (no history).
+
+    ``InterpolatedTrajectory`` of the past EgoStates (footprint rear axles, float32 velocities), sampled at
+    ``arange(start, end, 0.1 s)[:-1]`` (both the end and the last 0.1 s step before it are left out, as NAVSIM
+    does), rebuilt as EgoStates (footprint round trip), steering / angular channels 0."""
+    v2 = scene.v2
+    if v2 is None or len(v2.ego_history) < 2:
+        return None
+    h = v2.ego_history
+    t = h[:, 0].astype(np.int64)
+    q = np.arange(t[0], t[-1], HISTORY_STEP_US, dtype=np.int64)
+    q = np.clip(q, t[0], t[-1])[:-1]
+    if len(q) == 0:
+        return np.zeros((0, 11))
+    kx, ky = footprint_round_trip(h[:, 1], h[:, 2], h[:, 3])
+    lin = np.stack([kx, ky, h[:, 4], h[:, 5], h[:, 6], h[:, 7]])  # (6, K)
+    vals = _interp_linear(t, lin, q)  # (6, Q)
+    hi = principal_value(_interp_linear(t, np.unwrap(h[:, 3]), q))
+    xr, yr = footprint_round_trip(vals[0], vals[1], hi)
+    out = np.zeros((len(q), 11))
+    out[:, 0], out[:, 1], out[:, 2] = xr, yr, hi
+    out[:, 3:7] = vals[2:6].T
+    return out
+
+
+@dataclass
+class V2Context:
+    """Per-scene data for v2 scoring: the v1.1 ScoringContext of the log-replay scene plus the v2 extras."""
+
+    ctx: ScoringContext
+    red: Dict[int, np.ndarray]
+    history: Optional[np.ndarray]
+    dropped: List[str]
+
+    @staticmethod
+    def build(scene: MetricScene) -> "V2Context":
+        replay = log_replay_scene(scene)
+        dropped = sorted(set(scene.objects.tokens) - set(replay.objects.tokens))
+        return V2Context(ScoringContext.build(replay), red_light_steps(scene), history_states(scene), dropped)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# metrics
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
+    """(..., 2) points strictly inside some INTERSECTION polygon (``PDMDrivableMap.is_in_layer``)."""
+    flat = pts.reshape(-1, 2)
+    out = np.zeros(len(flat), dtype=bool)
+    for i in ctx.intersection_idx:
+        out |= shapely.contains_xy(ctx.polygons[i], flat[:, 0], flat[:, 1])
+    return out.reshape(pts.shape[:-1])
+
+
+def _ddc_v2(coords: np.ndarray, oncoming: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
+    centers = coords[:, :, 4]
+    prog = np.zeros(oncoming.shape)
+    prog[:, 1:] = np.linalg.norm(centers[:, 1:] - centers[:, :-1], axis=-1)
+    prog[~oncoming | in_inter] = 0.0
+    T = prog.shape[1]
+    m = np.zeros(len(prog))
+    rows = np.flatnonzero(prog.any(axis=1))
+    if len(rows):
+        sub = prog[rows]
+        window = np.stack([sub[:, max(0, t - DDC_HORIZON) : t + 1].sum(axis=-1) for t in range(T)], axis=-1)
+        m[rows] = window.max(axis=-1)
+    return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
+
+
+def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
+    P = coords.shape[0]
+    tlc = np.ones(P)
+    if not v2ctx.red:
+        return tlc
+    quads = coords[:, :, :4]
+    lo, hi = quads.min(axis=2), quads.max(axis=2)  # (P, T, 2) ego box bounds
+    for i, steps in v2ctx.red.items():
+        poly = v2ctx.ctx.polygons[i]
+        b = v2ctx.ctx.poly_bounds[i]
+        sl, sh = lo[:, steps], hi[:, steps]
+        near = (sl[..., 0] <= b[2]) & (sh[..., 0] >= b[0]) & (sl[..., 1] <= b[3]) & (sh[..., 1] >= b[1])
+        p, k = np.nonzero(near & (tlc[:, None] > 0.0))
+        if len(p) == 0:
+            continue
+        ring = quads[p, steps[k]]
+        hit = shapely.intersects(poly, shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1)))
+        tlc[p[hit]] = 0.0
+    return tlc
+
+
+def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
+    P, T = centers.shape[:2]
+    dist = shapely.distance(shapely.points(centers.reshape(-1, 2)), ctx.centerline).reshape(P, T)
+    exceed = dist > LK_DEVIATION
+    count = np.zeros(P, dtype=np.int64)
+    fail = np.zeros(P, dtype=bool)
+    for t in range(T):
+        active = ~in_inter[:, t]
+        count = np.where(active, np.where(exceed[:, t], count + 1, 0), count)
+        fail |= count >= LK_STEPS
+    return np.where(fail, 0.0, 1.0)
+
+
+def _history_comfort(history: Optional[np.ndarray], states: np.ndarray) -> np.ndarray:
+    if history is None:
+        return np.ones(len(states))
+    padded = np.concatenate([np.broadcast_to(history[None], (len(states),) + history.shape), states], axis=1)
+    return np.all(comfort_checks_v2(padded), axis=-1).astype(np.float64)
+
+
+def proposal_metrics_v2(
+    v2ctx: V2Context, global_poses: np.ndarray, backend: str, with_history: bool = True
+) -> Dict[str, np.ndarray]:
+    """Simulate (P, 41, 3) global reference poses and compute the per-proposal v2.2 metrics (all but EP)."""
+    ctx = v2ctx.ctx
+    states = simulate(global_poses, ctx.start_state, backend)
+    coords = ego_coords(states)  # the numpy geometry (the compiled one gives the same values)
+    cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
+    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
+    dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
+    in_inter = _in_intersection(ctx, coords[:, :, 4])
+    ddc = _ddc_v2(coords, oncoming, in_inter)
+    n = TTC_LAST_STEP + 1
+    ttc = time_to_collision(
+        ctx,
+        np.ascontiguousarray(states[:, :n]),
+        np.ascontiguousarray(coords[:, :n]),
+        np.ascontiguousarray(multiple[:, :n]),
+        np.ascontiguousarray(non_drivable[:, :n]),
+        backend,
+        (np.ascontiguousarray(cos[:, :n]), np.ascontiguousarray(sin[:, :n])),
+    )
+    return {
+        "nc": nc,
+        "dac": dac,
+        "ddc": ddc,
+        "tlc": _tlc(v2ctx, coords),
+        "ttc": ttc,
+        "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter),
+        "hc": _history_comfort(v2ctx.history if with_history else None, states),
+        "progress_raw": _progress(ctx, coords, backend),
+        "states": states,
+    }
+
+
+def multiplier_product(m: Dict[str, np.ndarray]) -> np.ndarray:
+    """NC * DAC * TLC * DDC in NAVSIM's MultiMetricIndex order (exact for values in {0, 0.5, 1})."""
+    return ((m["nc"] * m["dac"]) * m["tlc"]) * m["ddc"]
+
+
+def normalise_progress_v2(raw: np.ndarray, mult: np.ndarray, raw_ref: float, mult_ref: float) -> np.ndarray:
+    """v2.2 ``_aggregate_pdm_scores``: EP of each candidate in its batch with the reference."""
+    mx = np.maximum(raw_ref * mult_ref, raw * mult)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mx > PROGRESS_THRESHOLD, np.clip(raw / mx, 0.0, 1.0), 1.0)
+
+
+def epdms(metrics: Dict[str, np.ndarray], ec: Optional[np.ndarray]) -> np.ndarray:
+    """NAVSIM v2.2 ``compute_final_scores``: the product of the multipliers times the weighted mean of EP, TTC,
+    LK, HC and EC (EC and its weight 0 where EC is NaN / absent), in NAVSIM's array operations."""
+    n = len(metrics["ep"])
+    ec_vals = np.full(n, np.nan) if ec is None else np.asarray(ec, dtype=np.float64)
+    wm = np.stack([metrics["ep"], metrics["ttc"], metrics["lk"], metrics["hc"], np.zeros(n)], axis=1)
+    wa = np.tile(np.array([WEIGHTED_V2[k] for k in ("ep", "ttc", "lk", "hc", "ec")]), (n, 1))
+    mask = np.isnan(ec_vals)
+    wm[mask, 4] = 0.0
+    wa[mask, 4] = 0.0
+    wm[~mask, 4] = ec_vals[~mask]
+    total = wa.sum(axis=1)
+    total[total == 0.0] = np.nan
+    mult = (((metrics["nc"] * metrics["dac"]) * metrics["ddc"]) * metrics["tlc"]).astype(np.float64)
+    return mult * ((wm * wa).sum(axis=1) / total)
+
+
+def score_candidates_v2(
+    scene: MetricScene,
+    candidates,
+    interval_s: float,
+    backend: Optional[str] = None,
+    context: Optional[V2Context] = None,
+    human_filter: bool = True,
+    return_states: bool = False,
+) -> EPDMScores:
+    """NAVSIM v2.2 EPDMS (one stage, non-reactive log replay) of (N, T, 3) ego-frame candidates.
+
+    Equal to NAVSIM v2.2 ``pdm_score`` with ``PDMScorer(PDMScorerConfig(human_penalty_filter=True))`` and
+    ``LogReplayTrafficAgents``, per candidate submitted alone, followed by ``compute_final_scores`` (EC from
+    ``scene.v2.previous_states`` when the scene has a previous frame). ``human_filter=False`` turns the
+    filter off (NAVSIM's ``human_penalty_filter`` None / False)."""
+    arr = validate_candidates(candidates, interval_s)
+    backend = resolve_backend(backend)
+    t0 = time.perf_counter()
+    v2ctx = context if context is not None else V2Context.build(scene)
+    rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
+    ref = proposal_metrics_v2(v2ctx, v2ctx.ctx.reference_poses[None], backend)
+    raw_ref, mult_ref = float(ref["progress_raw"][0]), float(multiplier_product(ref)[0])
+    v2 = scene.v2
+    ec_gap = None
+    if v2 is not None and v2.has_previous:  # NAVSIM: round((start_time - previous start_time) / 0.1)
+        ec_gap = round((start_us * 1e-6 - int(v2.previous_time_us) * 1e-6) / 0.1)
+    parts, ec_parts = [], []
+    for lo in range(0, len(arr), MAX_CHUNK):
+        poses = candidates_to_global_states(arr[lo : lo + MAX_CHUNK], float(interval_s), rear, start_us, backend)
+        part = proposal_metrics_v2(v2ctx, poses, backend)
+        if ec_gap is not None:
+            ec_parts.append(two_frame_extended_comfort(part["states"], v2.previous_states, ec_gap))
+        if not return_states:
+            part["states"] = part["states"][:, :0]
+        parts.append(part)
+    m = {k: np.concatenate([p[k] for p in parts]) for k in PER_PROPOSAL}
+    states = np.concatenate([p["states"] for p in parts])
+    ec = np.concatenate(ec_parts) if ec_parts else None
+    m["ep"] = normalise_progress_v2(m["progress_raw"], multiplier_product(m), raw_ref, mult_ref)
+    unfiltered = {k: m[k].copy() for k in FILTERED}
+    human: Dict[str, float] = {}
+    filtered: List[str] = []
+    if human_filter and v2 is not None and v2.has_human:
+        hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
+        hm = proposal_metrics_v2(v2ctx, hposes, backend, with_history=False)  # NAVSIM passes no past here
+        raw_h = hm["progress_raw"]
+        hm["ep"] = normalise_progress_v2(raw_h, multiplier_product(hm), 0.0, 0.0)  # a batch of the human alone
+        human = {k: float(hm[k][0]) for k in FILTERED + ("progress_raw",)}
+        for k in FILTERED:
+            if human[k] == 0.0:
+                m[k] = np.ones_like(m[k])
+                filtered.append(k)
+    score = epdms(m, ec)
+    refd = {k: float(ref[k][0]) for k in PER_PROPOSAL}
+    return EPDMScores(
+        m["nc"],
+        m["dac"],
+        m["ddc"],
+        m["tlc"],
+        m["ep"],
+        m["ttc"],
+        m["lk"],
+        m["hc"],
+        np.full(len(arr), np.nan) if ec is None else ec,
+        score,
+        m["progress_raw"],
+        unfiltered,
+        human,
+        refd,
+        filtered,
+        states if return_states else None,
+        time.perf_counter() - t0,
+    )

@@ -1,0 +1,101 @@
+"""Our NAVSIM v2.2 EPDMS scorer against golden fixtures from the real NAVSIM v2.2 (tools/navsim_parity/v2).
+
+Fixtures: tests/fixtures/navsim_v2/edge/<scene>.npz, made by make_v2_fixtures.py (one ``pdm_score`` call per
+candidate, LogReplayTrafficAgents, human_penalty_filter True; ``u_*`` with the filter off; ``human_*`` the
+human trajectory's own metrics) on the scenes in tests/fixtures/navsim_v2/scenes/. Every discrete metric must
+be equal on every candidate; EP, EPDMS and raw progress within 1e-9; both backends.
+"""
+
+import glob
+import hashlib
+import os
+
+import numpy as np
+import pytest
+
+from navsim_drivedpo.scenes.scene_json import load_scene_json
+from navsim_drivedpo.scoring.v2 import score_candidates_v2
+
+HERE = os.path.dirname(__file__)
+FIX = os.path.join(HERE, "..", "fixtures", "navsim_v2")
+EDGE = sorted(glob.glob(os.path.join(FIX, "edge", "*.npz")))
+DISCRETE = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
+TOL = 1e-9
+
+
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request):
+    if request.param == "numba":
+        pytest.importorskip("numba")
+    return request.param
+
+
+def _equal(got, want, label):
+    same = (got == want) | (np.isnan(got) & np.isnan(want))
+    bad = np.flatnonzero(~same)
+    assert len(bad) == 0, (
+        f"{label} differs on {len(bad)} candidates, e.g. #{bad[0]}: ours {got[bad[0]]} NAVSIM {want[bad[0]]}"
+    )
+
+
+def _scene(fx):
+    name = str(fx["scene_name"])
+    path = os.path.join(FIX, "scenes", name + ".json")
+    with open(path, "rb") as f:
+        assert hashlib.sha256(f.read()).hexdigest() == str(fx["scene_sha256"]), f"{name}: scene changed since fixture"
+    return name, load_scene_json(path)
+
+
+def test_fixtures_present():
+    assert len(EDGE) >= 21
+
+
+@pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
+def test_edge_scene_matches_navsim_v2(path, backend):
+    fx = np.load(path)
+    name, scene = _scene(fx)
+    assert bool(fx["valid"].all())
+    res = score_candidates_v2(scene, fx["candidates"], float(fx["interval"]), backend=backend)
+    for k in DISCRETE:
+        _equal(getattr(res, k), fx[k], f"{name}: {k}")
+    for k in ("ep", "score", "progress_raw"):
+        d = np.abs(getattr(res, k) - fx[k])
+        assert d.max() <= TOL, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"
+    for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):  # the filter-off run
+        _equal(res.unfiltered[k], fx["u_" + k], f"{name}: unfiltered {k}")
+        if "human_" + k in fx.files:
+            assert res.human[k] == float(fx["human_" + k]), f"{name}: human {k}"
+    assert np.abs(res.unfiltered["ep"] - fx["u_ep"]).max() <= TOL
+
+
+def test_filter_off_matches_navsim_v2_filter_off():
+    """score_candidates_v2(human_filter=False) = NAVSIM with human_penalty_filter off (u_score)."""
+    for path in EDGE:
+        fx = np.load(path)
+        name, scene = _scene(fx)
+        res = score_candidates_v2(scene, fx["candidates"], float(fx["interval"]), human_filter=False, backend="numpy")
+        assert res.filtered == []
+        d = np.abs(res.score - fx["u_score"])
+        assert d.max() <= TOL, f"{name}: |dscore| (filter off) max {d.max()}"
+
+
+def test_fixtures_exercise_the_v2_metrics():
+    """The fixture set covers what it claims: red lights crossed, lane departures, history comfort, EC both ways,
+    and the human filter resetting NC, TTC, DAC, DDC, TLC and LK somewhere."""
+    fx = {os.path.basename(p)[:-4]: np.load(p) for p in EDGE}
+    assert (fx["v2_red_light_stopline"]["tlc"] == 0).sum() > 0 and (fx["v2_red_light_stopline"]["tlc"] == 1).sum() > 0
+    assert (fx["v2_red_light_inside_t0"]["u_tlc"] == 0).all() and (fx["v2_red_light_inside_t0"]["tlc"] == 1).all()
+    assert (fx["v2_lk_outside"]["lk"] == 0).sum() > (fx["v2_lk_inside"]["lk"] == 0).sum()
+    assert (fx["v2_hc_jerky_history"]["hc"] == 0).sum() > (fx["objects_mid_horizon"]["hc"] == 0).sum()
+    assert np.isnan(fx["v2_no_history_no_previous"]["ec"]).all() and (fx["v2_no_history_no_previous"]["hc"] == 1).all()
+    ec = np.concatenate([f["ec"] for f in fx.values()])
+    assert (ec == 0).any() and (ec == 1).any()
+    reset = set()
+    for f in fx.values():
+        for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk"):
+            if "human_" + k in f.files and float(f["human_" + k]) == 0.0:
+                assert (f[k] == 1).all()
+                reset.add(k)
+    assert reset >= {"nc", "ttc", "dac", "ddc", "tlc", "lk"}
+    syn = fx["v2_synthetic_no_filter"]
+    assert (syn["nc"] == syn["u_nc"]).all() and (syn["nc"] < 1).any()
