@@ -217,7 +217,9 @@ class MapBuilder:
         for e in lanes:
             lb, rb = boundary(e["left"]), boundary(e["right"])
             baselines.append(
-                dict(fid=self.fid(), lane_fid=e["fid"], lane_connector_fid=-1, geometry=shapely.LineString(e["baseline"]))
+                dict(
+                    fid=self.fid(), lane_fid=e["fid"], lane_connector_fid=-1, geometry=shapely.LineString(e["baseline"])
+                )
             )
             lane_rows.append(
                 dict(
@@ -235,11 +237,13 @@ class MapBuilder:
         for e in conns:
             lb, rb = boundary(e["left"]), boundary(e["right"])
             baselines.append(
-                dict(fid=self.fid(), lane_fid=-1, lane_connector_fid=e["fid"], geometry=shapely.LineString(e["baseline"]))
+                dict(
+                    fid=self.fid(), lane_fid=-1, lane_connector_fid=e["fid"], geometry=shapely.LineString(e["baseline"])
+                )
             )
             poly = self._union(e["polys"])
-            src = [f for f in prv[e["fid"]]][:1] or [-1]
-            dst = [f for f in nxt[e["fid"]]][:1] or [-1]
+            src = prv[e["fid"]][:1] or [-1]
+            dst = nxt[e["fid"]][:1] or [-1]
             lc_rows.append(
                 dict(
                     fid=e["fid"],
@@ -387,22 +391,11 @@ def scene_to_log(
                     data = grey.setdefault((270, 480), _grey_jpeg(270, 480))
                 with open(os.path.join(out, "sensor_blobs", split, rel), "wb") as fh:
                     fh.write(data)
-            r = getattr(c_obj, "sensor2lidar_rotation", None)
             cams[cam] = dict(
                 data_path=rel,
-                sensor2lidar_rotation=np.asarray(r if r is not None else np.eye(3), np.float64),
-                sensor2lidar_translation=np.asarray(
-                    getattr(c_obj, "sensor2lidar_translation", None)
-                    if getattr(c_obj, "sensor2lidar_translation", None) is not None
-                    else np.zeros(3),
-                    np.float64,
-                ),
-                cam_intrinsic=np.asarray(
-                    getattr(c_obj, "intrinsics", None)
-                    if getattr(c_obj, "intrinsics", None) is not None
-                    else [[400.0, 0, 240.0], [0, 400.0, 135.0], [0, 0, 1]],
-                    np.float64,
-                ),
+                sensor2lidar_rotation=_field(c_obj, "sensor2lidar_rotation", np.eye(3)),
+                sensor2lidar_translation=_field(c_obj, "sensor2lidar_translation", np.zeros(3)),
+                cam_intrinsic=_field(c_obj, "intrinsics", [[400.0, 0, 240.0], [0, 400.0, 135.0], [0, 0, 1]]),
                 distortion=np.zeros(5, np.float64),
             )
         lidar_rel = f"{log_name}/MergedPointCloud/{fr.token}.pcd"
@@ -450,6 +443,12 @@ def scene_to_log(
             )
         )
     return frames
+
+
+def _field(camera, name: str, default) -> np.ndarray:
+    """A camera's calibration array, or ``default`` for a camera the renderer does not draw."""
+    value = getattr(camera, name, None)
+    return np.asarray(default if value is None else value, np.float64)
 
 
 def _grey_jpeg(h: int, w: int) -> bytes:
@@ -525,6 +524,7 @@ def main(argv: Sequence[str] = None) -> int:
     ap.add_argument("--val", type=int, default=1, help="val scenes (NAVSIM val_logs) in all, spread over families")
     ap.add_argument("--test", type=int, default=1, help="test scenes per family")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-split-configs", action="store_true", help="do not add the split YAMLs to --navsim-root")
     args = ap.parse_args(argv)
 
     out = os.path.abspath(args.out)
@@ -562,7 +562,7 @@ def main(argv: Sequence[str] = None) -> int:
     mb.write(os.path.join(out, "maps"))
     with open(os.path.join(out, "manifest.json"), "w") as fh:
         json.dump(dict(seed=args.seed, families=fams, scenes=manifest), fh, indent=1)
-    for p in write_split_configs(args.navsim_root):
+    for p in [] if args.no_split_configs else write_split_configs(args.navsim_root):
         print("split config:", p)
     print(f"wrote {len(manifest)} scenes, map {os.path.join(out, 'maps')}")
     return 0
