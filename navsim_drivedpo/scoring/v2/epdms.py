@@ -30,7 +30,7 @@ import shapely
 from ...common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER, footprint_round_trip
 from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
 from ...simulation.backend import resolve_backend
-from ...simulation.pdm_simulator import simulate
+from ...simulation.pdm_simulator import simulate, simulate_with_boxes
 from ...simulation.trajectory_interpolation import _interp_linear, candidates_to_global_states, principal_value
 from ..collisions import no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
@@ -46,6 +46,7 @@ DDC_HORIZON = 10
 DDC_COMPLIANCE, DDC_VIOLATION = 2.0, 6.0
 LK_DEVIATION = 0.5  # m (strict >)
 LK_STEPS = int(np.ceil(2.0 / 0.1))  # 20 consecutive (non-intersection) steps
+LK_AMBIGUOUS = 1e-9  # m: compiled distances this close to the limit are re-decided by shapely
 TL_HOLD = 5  # traffic-light status of the 2 Hz frame, held for 5 steps of 0.1 s
 HISTORY_STEP_US = 100000
 MAX_CHUNK = 8192
@@ -258,10 +259,29 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
     return tlc
 
 
-def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
+def _lane_exceed(ctx: ScoringContext, centers: np.ndarray, backend: str) -> np.ndarray:
+    """(P, T) distance of the box centre to the centreline > 0.5 m, decided as shapely's ``distance``."""
     P, T = centers.shape[:2]
-    dist = shapely.distance(shapely.points(centers.reshape(-1, 2)), ctx.centerline).reshape(P, T)
-    exceed = dist > LK_DEVIATION
+    pts = centers.reshape(-1, 2)
+    if backend != "numba":
+        return (shapely.distance(shapely.points(pts), ctx.centerline) > LK_DEVIATION).reshape(P, T)
+    from .kernels_v2 import lane_deviation_flags
+
+    line = ctx.centerline_xy
+    x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    flags = lane_deviation_flags(
+        x, y, np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1]), LK_DEVIATION, LK_AMBIGUOUS
+    )
+    exceed = flags == 1
+    amb = np.flatnonzero(flags == 2)
+    if len(amb):
+        exceed[amb] = shapely.distance(shapely.points(pts[amb]), ctx.centerline) > LK_DEVIATION
+    return exceed.reshape(P, T)
+
+
+def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray, backend: str = "numpy") -> np.ndarray:
+    P, T = centers.shape[:2]
+    exceed = _lane_exceed(ctx, centers, backend)
     count = np.zeros(P, dtype=np.int64)
     fail = np.zeros(P, dtype=bool)
     for t in range(T):
@@ -283,9 +303,12 @@ def proposal_metrics_v2(
 ) -> Dict[str, np.ndarray]:
     """Simulate (P, 41, 3) global reference poses and compute the per-proposal v2.2 metrics (all but EP)."""
     ctx = v2ctx.ctx
-    states = simulate(global_poses, ctx.start_state, backend)
-    coords = ego_coords(states)  # the numpy geometry (the compiled one gives the same values)
-    cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    if backend == "numba":  # the compiled simulation fused with the ego boxes, as the v1.1 scorer uses it
+        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state)
+    else:
+        states = simulate(global_poses, ctx.start_state, backend)
+        coords = ego_coords(states)
+        cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
@@ -307,7 +330,7 @@ def proposal_metrics_v2(
         "ddc": ddc,
         "tlc": _tlc(v2ctx, coords),
         "ttc": ttc,
-        "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter),
+        "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter, backend),
         "hc": _history_comfort(v2ctx.history if with_history else None, states),
         "progress_raw": _progress(ctx, coords, backend),
         "states": states,
