@@ -46,13 +46,19 @@ def ego_areas(
     compiled raster look-up and bit tests (:mod:`.kernels`), the same answers."""
     P, T = coords.shape[:2]
     pts = coords.reshape(-1, 2)
-    if len(pts) < DIRECT_BELOW and ctx._raster is None:  # a few proposals: the raster would not pay off
+    direct = len(pts) < DIRECT_BELOW and ctx._raster is None  # a few proposals: the raster would not pay off
+    W = max(1, (len(ctx.polygons) + 63) // 64)
+    drivable, lanes, route = _mask(ctx.drivable_idx, W), _mask(ctx.lane_idx, W), _mask(ctx.route_lane_idx, W)
+    if backend == "numba" and not direct and len(ctx.polygons):
+        from .kernels import area_flags_exact
+
+        raster = ctx.map_raster()
+        return area_flags_exact(np.ascontiguousarray(coords), *raster.compiled_inputs(), drivable, lanes, route)
+    if direct:
         member = direct_membership(ctx.polygons, pts[:, 0], pts[:, 1])
     else:
         member = ctx.map_raster().membership(pts[:, 0], pts[:, 1], backend=backend)
-    W = member.shape[1]
     member = member.reshape(P, T, 5, W)
-    drivable, lanes, route = _mask(ctx.drivable_idx, W), _mask(ctx.lane_idx, W), _mask(ctx.route_lane_idx, W)
     if backend == "numba":
         from .kernels import area_flags
 

@@ -186,49 +186,180 @@ def _grow(a, n, cap):
     return b
 
 
-@njit(cache=True, nogil=True)
-def raster_lookup(x, y, x0, y0, cell, nx, ny, inside, ex_ptr, ex_poly, n_poly):
-    """Raster part of :meth:`.polygon_raster.MapRaster.membership`.
+# --- GEOS's point-in-polygon (shapely.contains_xy on a prepared polygon), operation for operation: the envelope
+# test, then the ray-crossing count of RayCrossingCounter::countSegment over every ring segment with
+# CGAlgorithmsDD::orientationIndex (a floating-point filter, else GEOS's double-double arithmetic, math/DD.cpp);
+# contains = INTERIOR (an odd count and the point on no segment). GEOS's rectangle shortcut (RectangleContains:
+# strictly inside the envelope) gives the same answer as the ray count on an axis-aligned rectangle.
+_DD_SPLIT = 134217729.0  # 2^27 + 1, DD::SPLIT
 
-    Returns (out, pair_ptr, pair_pts, outside): out (M, W) the INSIDE bits of each point's cell with the bits
-    of the cell's EXACT polygons cleared; the points of EXACT (point, polygon) pairs grouped by polygon
-    (polygon q's points are pair_pts[pair_ptr[q]:pair_ptr[q + 1]], ascending); the points outside the raster."""
-    M = x.shape[0]
+
+@njit(inline="always")
+def _dd_add(hi, lo, yhi, ylo):
+    """DD::selfAdd(yhi, ylo) of (hi, lo)."""
+    S = hi + yhi
+    T = lo + ylo
+    e = S - hi
+    f = T - lo
+    s = S - e
+    t = T - f
+    s = (yhi - e) + (hi - s)
+    t = (ylo - f) + (lo - t)
+    e = s + T
+    H = S + e
+    h = e + (S - H)
+    e = t + h
+    zhi = H + e
+    zlo = e + (H - zhi)
+    return zhi, zlo
+
+
+@njit(inline="always")
+def _dd_mul(hi, lo, yhi, ylo):
+    """DD::selfMultiply(yhi, ylo) of (hi, lo)."""
+    C = _DD_SPLIT * hi
+    hx = C - hi
+    c = _DD_SPLIT * yhi
+    hx = C - hx
+    tx = hi - hx
+    hy = c - yhi
+    C = hi * yhi
+    hy = c - hy
+    ty = yhi - hy
+    c = ((((hx * hy - C) + hx * ty) + tx * hy) + tx * ty) + (hi * ylo + lo * yhi)
+    zhi = C + c
+    hx = C - zhi
+    zlo = c + hx
+    return zhi, zlo
+
+
+@njit(inline="always")
+def _orientation_index(p1x, p1y, p2x, p2y, qx, qy):
+    """CGAlgorithmsDD::orientationIndex: 1 left, -1 right, 0 collinear."""
+    detleft = (p1x - qx) * (p2y - qy)
+    detright = (p1y - qy) * (p2x - qx)
+    det = detleft - detright
+    error = abs(detleft + detright) * 3.3306690621773724e-16
+    if abs(det) >= error:
+        return (1 if det > 0 else 0) - (1 if det < 0 else 0)
+    dx1h, dx1l = _dd_add(p2x, 0.0, -p1x, 0.0)
+    dy1h, dy1l = _dd_add(p2y, 0.0, -p1y, 0.0)
+    dx2h, dx2l = _dd_add(qx, 0.0, -p2x, 0.0)
+    dy2h, dy2l = _dd_add(qy, 0.0, -p2y, 0.0)
+    mh, ml = _dd_mul(dx1h, dx1l, dy2h, dy2l)
+    nh, nl = _dd_mul(dy1h, dy1l, dx2h, dx2l)
+    dh, dl = _dd_add(mh, ml, -1 * nh, -1 * nl)
+    if (dh < 0.0) or (dh == 0.0 and dl < 0.0):
+        return -1
+    if (dh > 0.0) or (dh == 0.0 and dl > 0.0):
+        return 1
+    return 0
+
+
+@njit(inline="always")
+def _contains(x, y, q, bounds, band, band_ptr, band_seg, vx, vy):
+    """shapely.contains_xy(polygons[q], x, y) (prepared). bounds (n, 4) xmin, ymin, xmax, ymax; band (n, 3)
+    the polygon's y-band index (first band, number of bands, band height); band q0 + b lists (band_ptr,
+    band_seg) the segments (vx, vy[i - 1] -> vx, vy[i], every ring) whose y-range meets band b. Segments
+    outside the point's band cannot span its y, and GEOS's count is order-free, so this is RayCrossingCounter
+    over every segment as IndexedPointInAreaLocator runs it: INTERIOR = odd count and on no segment."""
+    if x < bounds[q, 0] or x > bounds[q, 2] or y < bounds[q, 1] or y > bounds[q, 3]:
+        return False  # outside the envelope (PreparedPolygon::envelopeCovers)
+    q0, nb, h = np.int64(band[q, 0]), np.int64(band[q, 1]), band[q, 2]
+    b = min(max(np.int64(np.floor((y - bounds[q, 1]) / h)), 0), nb - 1)
+    crossings = 0
+    boundary = False
+    for e in range(band_ptr[q0 + b], band_ptr[q0 + b + 1]):
+        i = band_seg[e]
+        p1x, p1y, p2x, p2y = vx[i - 1], vy[i - 1], vx[i], vy[i]
+        if p1x < x and p2x < x:
+            continue
+        if x == p2x and y == p2y:
+            boundary = True  # on a vertex
+            break
+        if p1y == y and p2y == y:
+            if x >= min(p1x, p2x) and x <= max(p1x, p2x):
+                boundary = True  # on a horizontal segment
+                break
+            continue
+        if (p1y > y and p2y <= y) or (p2y > y and p1y <= y):
+            sign = _orientation_index(p1x, p1y, p2x, p2y, x, y)
+            if sign == 0:
+                boundary = True  # on the segment
+                break
+            if p2y < p1y:
+                sign = -sign
+            if sign > 0:
+                crossings += 1
+    return (not boundary) and crossings % 2 == 1
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def contains_points(q, x, y, geom):
+    """(M,) bool: :func:`_contains` of polygon q for every point (shapely.contains_xy(polygons[q], x, y))."""
+    bounds, band, band_ptr, band_seg, vx, vy = geom
+    out = np.empty(x.shape[0], np.bool_)
+    for i in range(x.shape[0]):
+        out[i] = _contains(x[i], y[i], q, bounds, band, band_ptr, band_seg, vx, vy)
+    return out
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def membership_exact(xy, grid, inside, ex_ptr, ex_poly, geom):
+    """(M, 2) points -> (M, W) membership bits of :meth:`.polygon_raster.MapRaster.membership`: the raster
+    cell's INSIDE bits, the cell's EXACT polygons decided by :func:`_contains` (GEOS's answer); a point outside
+    the raster is tested against every polygon. (One flat loop: helpers that take the arrays, inlined or not,
+    made it several times slower.)"""
+    x0, y0, cell, nx, ny = grid
+    bounds, band, band_ptr, band_seg, vx, vy = geom
+    M = xy.shape[0]
     W = inside.shape[1]
-    out = np.zeros((M, W), np.uint64)
-    lin = np.full(M, -1, np.int64)
-    counts = np.zeros(n_poly + 1, np.int64)
-    n_out = 0
+    n_poly = bounds.shape[0]
+    out = np.empty((M, W), np.uint64)
     for i in range(M):
-        ix = np.int64(np.floor((x[i] - x0) / cell))
-        iy = np.int64(np.floor((y[i] - y0) / cell))
+        x, y = xy[i, 0], xy[i, 1]
+        ix = np.int64(np.floor((x - x0) / cell))
+        iy = np.int64(np.floor((y - y0) / cell))
         if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
-            n_out += 1
+            for w in range(W):
+                out[i, w] = 0
+            for q in range(n_poly):
+                if _contains(x, y, q, bounds, band, band_ptr, band_seg, vx, vy):
+                    out[i, q // 64] |= np.uint64(1) << np.uint64(q % 64)
             continue
         c = ix * ny + iy
-        lin[i] = c
         for w in range(W):
             out[i, w] = inside[c, w]
         for e in range(ex_ptr[c], ex_ptr[c + 1]):
             q = ex_poly[e]
-            out[i, q // 64] &= ~(np.uint64(1) << np.uint64(q % 64))
-            counts[q + 1] += 1
-    pair_ptr = np.cumsum(counts)
-    fill = pair_ptr[:-1].copy()
-    pair_pts = np.empty(pair_ptr[-1], np.int64)
-    outside = np.empty(n_out, np.int64)
-    k = 0
-    for i in range(M):
-        c = lin[i]
-        if c < 0:
-            outside[k] = i
-            k += 1
-            continue
-        for e in range(ex_ptr[c], ex_ptr[c + 1]):
-            q = ex_poly[e]
-            pair_pts[fill[q]] = i
-            fill[q] += 1
-    return out, pair_ptr, pair_pts, outside
+            bit = np.uint64(1) << np.uint64(q % 64)
+            if _contains(x, y, q, bounds, band, band_ptr, band_seg, vx, vy):
+                out[i, q // 64] |= bit
+            else:
+                out[i, q // 64] &= ~bit
+    return out
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def area_flags_exact(coords, grid, inside, ex_ptr, ex_poly, geom, drivable, lanes, route):
+    """(P, T, 5, 2) box coordinates -> (multiple_lanes, non_drivable, oncoming), (P, T) bool: the membership of
+    :func:`membership_exact` and the bit tests of :func:`area_flags`, 64 candidates at a time (their
+    membership bits stay in cache)."""
+    P, T = coords.shape[0], coords.shape[1]
+    W = inside.shape[1]
+    multiple = np.empty((P, T), np.bool_)
+    non_drivable = np.empty((P, T), np.bool_)
+    oncoming = np.empty((P, T), np.bool_)
+    step = 64
+    for lo in range(0, P, step):
+        hi = min(P, lo + step)
+        pts = coords[lo:hi].reshape(((hi - lo) * T * 5, 2))
+        member = membership_exact(pts, grid, inside, ex_ptr, ex_poly, geom)
+        m, n, o = area_flags(member.reshape((hi - lo, T, 5, W)), drivable, lanes, route)
+        multiple[lo:hi] = m
+        non_drivable[lo:hi] = n
+        oncoming[lo:hi] = o
+    return multiple, non_drivable, oncoming
 
 
 @njit(inline="always")

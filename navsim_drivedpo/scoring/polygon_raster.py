@@ -127,7 +127,7 @@ class MapRaster:
 
     def membership(self, x: np.ndarray, y: np.ndarray, backend: str = "numpy") -> np.ndarray:
         """(M,) points -> (M, W) uint64 bitmasks: bit p of word p // 64 set iff polygon p strictly contains the
-        point. ``backend`` "numba": the raster look-up is compiled (:func:`.kernels.raster_lookup`)."""
+        point. ``backend`` "numba": all in compiled code (:func:`.kernels.membership_exact`)."""
         M = len(x)
         if self.P == 0 or M == 0:
             return np.zeros((M, self.W), dtype=np.uint64)
@@ -178,31 +178,62 @@ class MapRaster:
                 out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
         return out
 
-    def _membership_compiled(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        from .kernels import raster_lookup
+    def compiled_inputs(self):
+        """The raster and the polygons as the compiled kernels take them (:mod:`.kernels`): grid
+        (x0, y0, cell, nx, ny), INSIDE bits, EXACT lists and geom (:func:`polygon_segment_bands`), built once."""
+        got = getattr(self, "_compiled", None)
+        if got is None:
+            grid = (float(self.x0), float(self.y0), float(self.cell), int(self.nx), int(self.ny))
+            got = self._compiled = (grid, self.inside, self.ex_ptr, self.ex_poly, polygon_segment_bands(self.polygons))
+        return got
 
-        out, ptr, pts, rest = raster_lookup(
-            x,
-            y,
-            float(self.x0),
-            float(self.y0),
-            float(self.cell),
-            self.nx,
-            self.ny,
-            self.inside,
-            self.ex_ptr,
-            self.ex_poly,
-            self.P,
-        )
-        for p in np.flatnonzero(np.diff(ptr)):
-            sel = pts[ptr[p] : ptr[p + 1]]
-            hit = shapely.contains_xy(self.polygons[p], x[sel], y[sel])
-            out[sel[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
-        if len(rest):
-            for p in range(self.P):
-                hit = shapely.contains_xy(self.polygons[p], x[rest], y[rest])
-                out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
-        return out
+    def _membership_compiled(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`membership` in compiled code: the raster look-up and GEOS's point-in-polygon for the points in
+        EXACT cells and outside the raster (:func:`.kernels.membership_exact`), the same bits."""
+        from .kernels import membership_exact
+
+        return membership_exact(np.stack([x, y], axis=-1), *self.compiled_inputs())
+
+
+SEGMENTS_PER_BAND = 2  # y-bands per polygon: about one per this many segments (at most MAX_BANDS)
+MAX_BANDS = 512
+
+
+def polygon_segment_bands(polygons: np.ndarray):
+    """The polygons' segments indexed by y-bands, for the compiled point-in-polygon (:func:`.kernels._contains`):
+    (bounds (n, 4), band (n, 3) = first band, number of bands, band height, band_ptr, band_seg, vx, vy). Band b
+    of polygon q covers y in [ymin + b h, ymin + (b + 1) h) (the last one up to ymax) and lists every segment
+    (vertex i - 1 -> i of any ring) whose y-range meets it, by the same floor formula as the query, so the band
+    of a point holds every segment that spans the point's y (floor and IEEE subtraction / division are
+    monotone)."""
+    n = len(polygons)
+    bounds = np.ascontiguousarray(shapely.bounds(polygons), dtype=np.float64).reshape(n, 4)
+    rings, ring_poly = shapely.get_rings(polygons, return_index=True)
+    xy, vert_ring = shapely.get_coordinates(rings, return_index=True)
+    vx = np.ascontiguousarray(xy[:, 0], dtype=np.float64)
+    vy = np.ascontiguousarray(xy[:, 1], dtype=np.float64)
+    # segment i - 1 -> i for every i whose predecessor is in the same ring
+    seg = np.flatnonzero(vert_ring[1:] == vert_ring[:-1]) + 1
+    seg_poly = ring_poly[vert_ring[seg]]
+    n_seg = np.bincount(seg_poly, minlength=n)
+    nb = np.clip(n_seg // SEGMENTS_PER_BAND, 1, MAX_BANDS)
+    ymin, ymax = bounds[:, 1], bounds[:, 3]
+    h = np.where(ymax > ymin, (ymax - ymin) / nb, 1.0)
+    first = np.concatenate([[0], np.cumsum(nb)[:-1]]).astype(np.int64)
+    sy0 = np.minimum(vy[seg - 1], vy[seg])
+    sy1 = np.maximum(vy[seg - 1], vy[seg])
+    q = seg_poly
+    b0 = np.clip(np.floor((sy0 - ymin[q]) / h[q]).astype(np.int64), 0, nb[q] - 1)
+    b1 = np.clip(np.floor((sy1 - ymin[q]) / h[q]).astype(np.int64), 0, nb[q] - 1)
+    reps = b1 - b0 + 1
+    seg_rep = np.repeat(seg, reps)
+    band_of = np.repeat(first[q] + b0, reps) + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))
+    order = np.argsort(band_of, kind="stable")
+    band_seg = seg_rep[order].astype(np.int64)
+    band_ptr = np.zeros(int(nb.sum()) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(band_of, minlength=int(nb.sum())), out=band_ptr[1:])
+    band = np.stack([first.astype(np.float64), nb.astype(np.float64), h], axis=-1)
+    return bounds, np.ascontiguousarray(band), band_ptr, band_seg, vx, vy
 
 
 def direct_membership(polygons: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
