@@ -24,30 +24,26 @@ def _time_delta(n_time: int) -> float:
     return float(np.diff(t).mean())
 
 
-def _center_acc(states: np.ndarray):
+def _center_acc(ax, ay, w, al):
     """(ax, ay) of the box centre as NAVSIM's ``state_array_to_center_state_array``."""
-    w, al = states[..., 9], states[..., 10]
     d = REAR_AXLE_TO_CENTER
-    ax = (states[..., 5] + d * w**2) + d * al
-    ay = (states[..., 6] + 0.0 * w**2) + 0.0 * al
-    return ax, ay
+    return (ax + d * w**2) + d * al, (ay + 0.0 * w**2) + 0.0 * al
 
 
-def _jerk(acc: np.ndarray, n_time: int, dx: float) -> np.ndarray:
+def _jerk(acc: np.ndarray, dx: float) -> np.ndarray:
     smooth = np.round(_sg(acc, 8, 2), 8)
     return np.round(_sg(smooth, 15, 2, 1, dx), 8)
 
 
-def comfort_checks_v2(states: np.ndarray) -> np.ndarray:
-    """(P, T, 11) -> (P, 6) booleans (lon acc, lat acc, jerk, lon jerk, yaw acc, yaw rate), v2.2 semantics."""
-    n_time = states.shape[1]
-    dx = _time_delta(n_time)
-    cax, cay = _center_acc(states)
+def _checks(heading, ax, ay, w, al) -> np.ndarray:
+    """The six v2.2 checks from (P, T) channel arrays -> (P, 6) booleans."""
+    dx = _time_delta(heading.shape[1])
+    cax, cay = _center_acc(ax, ay, w, al)
     lon = np.round(_sg(cax, 8, 2), 8)
     lat = np.round(_sg(cay, 8, 2), 8)
-    mag_jerk = _jerk(np.hypot(states[..., 5], states[..., 6]), n_time, dx)
-    lon_jerk = _jerk(cax, n_time, dx)
-    uh = _phase_unwrap(states[..., 2])
+    mag_jerk = _jerk(np.hypot(ax, ay), dx)
+    lon_jerk = _jerk(cax, dx)
+    uh = _phase_unwrap(heading)
     yaw_acc = np.round(_sg(uh, 5, 3, 2, dx), 8)
     yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
     return np.stack(
@@ -63,11 +59,60 @@ def comfort_checks_v2(states: np.ndarray) -> np.ndarray:
     )
 
 
+CHANNELS = (2, 5, 6, 9, 10)  # heading, ax, ay, angular velocity, angular acceleration
+
+
+def comfort_checks_v2(states: np.ndarray) -> np.ndarray:
+    """(P, T, 11) -> (P, 6) booleans (lon acc, lat acc, jerk, lon jerk, yaw acc, yaw rate), v2.2 semantics."""
+    return _checks(*(np.ascontiguousarray(states[..., c]) for c in CHANNELS))
+
+
+def history_comfort_checks(history: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(H, 11) history + (P, T, 11) states -> (P, 6): :func:`comfort_checks_v2` of each candidate's series
+    prefixed by the history, built channel by channel (no (P, H + T, 11) copy)."""
+    P, T = states.shape[:2]
+    H = len(history)
+    chans = []
+    for c in CHANNELS:
+        x = np.empty((P, H + T))
+        x[:, :H] = history[:, c]
+        x[:, H:] = states[..., c]
+        chans.append(x)
+    return _checks(*chans)
+
+
+def history_comfortable(history: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(P,) bool: all six checks of :func:`history_comfort_checks` pass. Each check is evaluated only on the
+    rows that passed the previous ones (every check is row-wise, so the answer is the same)."""
+    P, T = states.shape[:2]
+    H = len(history)
+    heading, ax, ay, w, al = (
+        np.concatenate([np.broadcast_to(history[:, c], (P, H)), states[..., c]], axis=1) for c in CHANNELS
+    )
+    dx = _time_delta(H + T)
+    alive = np.arange(P)
+    cax, cay = _center_acc(ax, ay, w, al)
+    steps = (
+        lambda r: _within(np.round(_sg(cax[r], 8, 2), 8), *LON_ACC),
+        lambda r: _within(np.round(_sg(cay[r], 8, 2), 8), -LAT_ACC, LAT_ACC),
+        lambda r: _within(_jerk(np.hypot(ax[r], ay[r]), dx), -JERK, JERK),
+        lambda r: _within(_jerk(cax[r], dx), -LON_JERK, LON_JERK),
+        lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 3, 2, dx), 8), -YAW_ACC, YAW_ACC),
+        lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 2, 1, dx), 8), -YAW_RATE, YAW_RATE),
+    )
+    for check in steps:
+        if len(alive) == 0:
+            break
+        alive = alive[check(alive)]
+    ok = np.zeros(P, dtype=bool)
+    ok[alive] = True
+    return ok
+
+
 def _ec_features(states: np.ndarray, dx: float):
-    n_time = states.shape[1]
     mag = np.hypot(states[..., 5], states[..., 6])
     acc = np.round(_sg(mag, 8, 2), 8)
-    jerk = _jerk(mag, n_time, dx)
+    jerk = _jerk(mag, dx)
     uh = _phase_unwrap(states[..., 2])
     yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
     yaw_accel = np.round(_sg(uh, 5, 2, 2, dx), 8)
@@ -83,6 +128,8 @@ def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overla
     ``current[:, :-k]`` and ``previous[k:]`` (k = ``overlap_start``) cover the same absolute times.
     Returns (P,) float 1.0 / 0.0."""
     k = int(overlap_start)
+    if not 0 < k < current.shape[1]:
+        raise ValueError(f"two-frame extended comfort: overlap start {k} steps (frame gap / 0.1 s) out of range")
     cur = current[:, :-k]
     prev = np.broadcast_to(previous[k:][None], cur.shape)
     n = cur.shape[1]

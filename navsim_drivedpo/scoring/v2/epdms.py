@@ -32,18 +32,16 @@ from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
 from ...simulation.backend import resolve_backend
 from ...simulation.pdm_simulator import simulate, simulate_with_boxes
 from ...simulation.trajectory_interpolation import _interp_linear, candidates_to_global_states, principal_value
-from ..collisions import no_at_fault_collisions, time_to_collision
+from ..collisions import EGO_RADIUS, no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
 from ..ego_geometry import box_corners, ego_coords
-from ..pdm_scorer import _progress, validate_candidates
+from ..pdm_scorer import _ddc, _progress, validate_candidates
 from ..scene_context import ScoringContext
-from .comfort_v2 import comfort_checks_v2, two_frame_extended_comfort
+from .comfort_v2 import history_comfortable, two_frame_extended_comfort
 
 NUM_STEPS = 41  # v2.2 observation and proposal: 0..4.0 s
 TTC_LAST_STEP = 31  # num_poses - max(TTC offsets) = 40 - 9
 PROGRESS_THRESHOLD = 5.0
-DDC_HORIZON = 10
-DDC_COMPLIANCE, DDC_VIOLATION = 2.0, 6.0
 LK_DEVIATION = 0.5  # m (strict >)
 LK_STEPS = int(np.ceil(2.0 / 0.1))  # 20 consecutive (non-intersection) steps
 LK_AMBIGUOUS = 1e-9  # m: compiled distances this close to the limit are re-decided by shapely
@@ -223,39 +221,36 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
     return out.reshape(pts.shape[:-1])
 
 
-def _ddc_v2(coords: np.ndarray, oncoming: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
-    centers = coords[:, :, 4]
-    prog = np.zeros(oncoming.shape)
-    prog[:, 1:] = np.linalg.norm(centers[:, 1:] - centers[:, :-1], axis=-1)
-    prog[~oncoming | in_inter] = 0.0
-    T = prog.shape[1]
-    m = np.zeros(len(prog))
-    rows = np.flatnonzero(prog.any(axis=1))
-    if len(rows):
-        sub = prog[rows]
-        window = np.stack([sub[:, max(0, t - DDC_HORIZON) : t + 1].sum(axis=-1) for t in range(T)], axis=-1)
-        m[rows] = window.max(axis=-1)
-    return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
-
-
 def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
+    """(P,) TLC: 0 once the ego box intersects (touching counts) a red-light polygon of the same step.
+
+    Step by step, for the proposals still compliant: a bounding-circle test against the polygon's box, then a
+    box corner strictly inside the polygon decides a hit; the remaining pairs go to shapely ``intersects``."""
     P = coords.shape[0]
     tlc = np.ones(P)
     if not v2ctx.red:
         return tlc
-    quads = coords[:, :, :4]
-    lo, hi = quads.min(axis=2), quads.max(axis=2)  # (P, T, 2) ego box bounds
+    per_step: Dict[int, List[int]] = {}
     for i, steps in v2ctx.red.items():
-        poly = v2ctx.ctx.polygons[i]
-        b = v2ctx.ctx.poly_bounds[i]
-        sl, sh = lo[:, steps], hi[:, steps]
-        near = (sl[..., 0] <= b[2]) & (sh[..., 0] >= b[0]) & (sl[..., 1] <= b[3]) & (sh[..., 1] >= b[1])
-        p, k = np.nonzero(near & (tlc[:, None] > 0.0))
-        if len(p) == 0:
-            continue
-        ring = quads[p, steps[k]]
-        hit = shapely.intersects(poly, shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1)))
-        tlc[p[hit]] = 0.0
+        for t in steps:
+            per_step.setdefault(int(t), []).append(i)
+    r = EGO_RADIUS + 1e-6
+    for t in sorted(per_step):
+        for i in per_step[t]:
+            poly = v2ctx.ctx.polygons[i]
+            b = v2ctx.ctx.poly_bounds[i]
+            cx, cy = coords[:, t, 4, 0], coords[:, t, 4, 1]
+            p = np.flatnonzero((tlc > 0.0) & (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r))
+            if len(p) == 0:
+                continue
+            quads = coords[p, t, :4]
+            inside = shapely.contains_xy(poly, quads[..., 0].ravel(), quads[..., 1].ravel()).reshape(-1, 4).any(axis=1)
+            hit = inside.copy()
+            rest = np.flatnonzero(~inside)
+            if len(rest):
+                ring = quads[rest]
+                hit[rest] = shapely.intersects(poly, shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1)))
+            tlc[p[hit]] = 0.0
     return tlc
 
 
@@ -265,13 +260,16 @@ def _lane_exceed(ctx: ScoringContext, centers: np.ndarray, backend: str) -> np.n
     pts = centers.reshape(-1, 2)
     if backend != "numba":
         return (shapely.distance(shapely.points(pts), ctx.centerline) > LK_DEVIATION).reshape(P, T)
-    from .kernels_v2 import lane_deviation_flags
+    from .kernels_v2 import lane_deviation_flags_grid, segment_grid
 
     line = ctx.centerline_xy
+    lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
+    grid = getattr(ctx, "_lk_grid", None)
+    if grid is None:
+        grid = segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS)
+        ctx._lk_grid = grid
     x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    flags = lane_deviation_flags(
-        x, y, np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1]), LK_DEVIATION, LK_AMBIGUOUS
-    )
+    flags = lane_deviation_flags_grid(x, y, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid)
     exceed = flags == 1
     amb = np.flatnonzero(flags == 2)
     if len(amb):
@@ -294,8 +292,7 @@ def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray
 def _history_comfort(history: Optional[np.ndarray], states: np.ndarray) -> np.ndarray:
     if history is None:
         return np.ones(len(states))
-    padded = np.concatenate([np.broadcast_to(history[None], (len(states),) + history.shape), states], axis=1)
-    return np.all(comfort_checks_v2(padded), axis=-1).astype(np.float64)
+    return history_comfortable(history, states).astype(np.float64)
 
 
 def proposal_metrics_v2(
@@ -313,7 +310,7 @@ def proposal_metrics_v2(
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     in_inter = _in_intersection(ctx, coords[:, :, 4])
-    ddc = _ddc_v2(coords, oncoming, in_inter)
+    ddc = _ddc(coords, oncoming & ~in_inter, backend)  # v1.1's DDC with intersection steps not counted
     n = TTC_LAST_STEP + 1
     ttc = time_to_collision(
         ctx,
