@@ -39,16 +39,12 @@ from .format import (
     dumps_json,
     empty_index,
     make_header,
-    pack_scores,
-    pdms,
     plan_shards,
     read_json,
     SCENE_HASHES,
     sha256_bytes,
     sha256_file,
     shard_file,
-    split_row,
-    EP_SCALE,
 )
 
 #: the scorer's ``score`` must equal NC·DAC·(5EP+5TTC+2C)/12 within this (else the scene fails: the cache
@@ -67,14 +63,42 @@ def _version_of(fn: Callable, module_name: Optional[str]) -> Optional[str]:
     return None if v is None else str(v)
 
 
-def resolve_scorer(spec: Any = None, require_version: bool = True) -> Tuple[Callable, Optional[str]]:
+#: the default scorer of the v2 metric set (NAVSIM v2.2 one-stage EPDMS, log replay)
+V2_SCORER = "navsim_drivedpo.scoring.v2:score_candidates_v2"
+
+
+def scorer_metric_set(fn: Callable) -> str:
+    """The metric set a score function produces: ``METRIC_SET`` of the function, its module or that module's
+    package (``scoring.v2`` declares ``"v2"``); none declared = ``"v1.1"`` (every scorer written before v2)."""
+    from ..scoring.metric_sets import get_metric_set
+
+    name = getattr(fn, "METRIC_SET", None)
+    mod = getattr(fn, "__module__", None) or ""
+    for m in (mod, mod.rpartition(".")[0]):
+        if name is None and m:
+            name = getattr(sys.modules.get(m), "METRIC_SET", None)
+    return get_metric_set(name).name
+
+
+def resolve_scorer(
+    spec: Any = None, require_version: bool = True, metric_set: Any = None
+) -> Tuple[Callable, Optional[str]]:
     """Turn a scorer spec into ``(score_fn, scorer_version)``.
 
-    spec: None (our PDM scorer, ``navsim_drivedpo.scoring.score_candidates``, imported lazily), a
-    ``"module:function"`` string, or a callable ``fn(metric_scene, candidates (N, T, 3), interval_s) -> result``
-    whose result has (N,) float arrays nc, dac, ddc, ep, ttc, c (and optionally score). The version comes from
-    the function's or its module's ``SCORER_VERSION``.
+    spec: None (our PDM scorer, ``navsim_drivedpo.scoring.score_candidates``, imported lazily; with
+    ``metric_set="v2"`` our EPDMS scorer :data:`V2_SCORER`), a ``"module:function"`` string, or a callable
+    ``fn(metric_scene, candidates (N, T, 3), interval_s) -> result`` whose result has (N,) float arrays of the metric
+    set's names (v1.1: nc, dac, ddc, ep, ttc, c; v2: nc, dac, ddc, tlc, ep, ttc, lk, hc) and optionally score. The
+    version comes from the function's or its module's ``SCORER_VERSION``.
     """
+    if spec is None and metric_set is not None and str(metric_set) not in ("v1.1", "1.1", "v1"):
+        from ..scoring.metric_sets import get_metric_set
+
+        try:
+            if get_metric_set(metric_set).name == "v2":
+                spec = V2_SCORER
+        except ValueError as e:
+            raise CacheError(f"--metric-set: {e}") from None
     if spec is None:
         try:
             mod = importlib.import_module("navsim_drivedpo.scoring")
@@ -95,6 +119,8 @@ def resolve_scorer(spec: Any = None, require_version: bool = True) -> Tuple[Call
         except (ImportError, AttributeError) as e:
             raise CacheError(f"--scorer '{spec}': cannot import ({e})") from None
         v = _version_of(fn, mod_name)
+        if v is None:
+            v = _version_of(fn, fn.__module__.rpartition(".")[0] if hasattr(fn, "__module__") else None)
         if v is None and require_version:
             raise CacheError(f"--scorer '{spec}': neither the function nor module '{mod_name}' defines SCORER_VERSION")
         return fn, v
@@ -108,31 +134,64 @@ def resolve_scorer(spec: Any = None, require_version: bool = True) -> Tuple[Call
     raise CacheError(f"score function: expected None, 'module:function' or a callable, got {type(spec).__name__}")
 
 
-def score_scene(metric: Any, poses: np.ndarray, interval_s: float, score_fn: Callable) -> bytes:
+def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Optional[np.ndarray]:
+    """The set's score with its optional weighted metrics added where the result has them finite (v2's EC, weight
+    2: NAVSIM's score includes it when the scene has a previous frame); None when the result has none finite."""
+    extra = {}
+    for m in getattr(ms, "optional", {}):
+        v = res.get(m) if isinstance(res, dict) else getattr(res, m, None)
+        if v is not None:
+            v = np.asarray(v, np.float64).reshape(-1)
+            if v.shape == (n,) and np.any(np.isfinite(v)):
+                extra[m] = v
+    if not extra:
+        return None
+    prod = np.ones(n)
+    for m in ms.multipliers:
+        prod = prod * vals[m]
+    weighted = sum(vals[m] * w for m, w in ms.weights.items())
+    total = np.full(n, ms.total_weight)
+    for v in extra.values():
+        ok = np.isfinite(v)
+        weighted = weighted + np.where(ok, v, 0.0) * 2.0
+        total = total + np.where(ok, 2.0, 0.0)
+    return prod * (weighted / total)
+
+
+_FORMULA_LABEL = {"v1.1": "NC*DAC*(5EP+5TTC+2C)/12", "v2": "NC*DAC*TLC*DDC*(5EP+5TTC+2LK+2HC[+2EC])/(14[+2])"}
+
+
+def score_scene(metric: Any, poses: np.ndarray, interval_s: float, score_fn: Callable, metric_set: Any = None) -> bytes:
     """Score all anchors ``poses`` (N, T, 3) on one metric scene and return the packed ``3·N``-byte row.
 
-    Raises :class:`PackError` when the result cannot be packed or its ``score`` disagrees with the PDMS formula.
+    metric_set: how to pack (``caches.packing``); None = the score function's own (:func:`scorer_metric_set`).
+    Raises :class:`PackError` when the result cannot be packed or its ``score`` disagrees with the set's formula
+    (v2: with or without EC, whichever the result's ``ec`` says; the row stores the one-stage sub-scores).
     """
+    from .packing import packing_for
+
+    packing = packing_for(metric_set if metric_set is not None else scorer_metric_set(score_fn))
+    ms = packing.metric_set
     n = int(poses.shape[0])
     res = score_fn(metric, poses, interval_s)
-    row = pack_scores(res, n)
+    row = packing.pack(res, n)
     score = res["score"] if isinstance(res, dict) else getattr(res, "score", None)
     if score is not None:
         g = lambda k: np.asarray(res[k] if isinstance(res, dict) else getattr(res, k), np.float64)
-        derived = pdms(g("nc"), g("dac"), g("ep"), g("ttc"), g("c"))
+        vals = {m: g(m) for m in ms.names}
+        derived = ms.score(vals)
+        with_optional = _with_optional(ms, vals, res, n)
         s = np.asarray(score, np.float64).reshape(-1)
         if s.shape != (n,):
             raise PackError(f"score has shape {np.shape(score)}, expected ({n},)")
-        err = np.abs(s - derived)
+        err = np.abs(s - (derived if with_optional is None else with_optional))
         if not np.all(err <= SCORE_CONSISTENCY_TOL):
             i = int(np.nanargmax(np.where(np.isfinite(err), err, np.inf)))
-            raise PackError(
-                f"scorer's score {s[i]!r} at anchor {i} disagrees with NC*DAC*(5EP+5TTC+2C)/12 = {derived[i]!r}"
-            )
-        flags, epq = split_row(np.frombuffer(row, np.uint8), n)
-        q = pdms(g("nc"), g("dac"), epq.astype(np.float64) / EP_SCALE, g("ttc"), g("c"))
-        if np.max(np.abs(q - derived), initial=0.0) > PDMS_MAX_ERROR:  # cannot happen: bound is 3.2e-6
-            raise PackError("EP quantisation changed PDMS by more than 1e-3")
+            label = _FORMULA_LABEL.get(ms.name, ms.formula)
+            raise PackError(f"scorer's score {s[i]!r} at anchor {i} disagrees with {label} = {derived[i]!r}")
+        q = packing.unpack(*packing.split(np.frombuffer(row, np.uint8), n))["pdms"]
+        if np.max(np.abs(q - derived), initial=0.0) > PDMS_MAX_ERROR:  # cannot happen: bound is 5.5e-6
+            raise PackError("EP quantisation changed the score by more than 1e-3")
     return row
 
 
@@ -635,6 +694,7 @@ def build_cache(
     scorer_version: Optional[str] = None,
     start_method: Optional[str] = None,
     progress: bool = True,
+    metric_set: Any = None,
 ) -> BuildReport:
     """Build (or resume) the per-anchor PDMS cache of ``anchors`` over a scene set into ``out_dir``.
 
@@ -644,7 +704,8 @@ def build_cache(
     ``ray.init()`` defaults; an already initialised Ray is used as is). score_fn: see :func:`resolve_scorer`
     (default: our PDM scorer, imported lazily). Returns a :class:`BuildReport`; failed scenes are in
     ``report.failed`` (and in ``index.json``), never raised. Raises :class:`CacheError` for unusable inputs or a
-    cache built with another vocabulary / scorer / scene set.
+    cache built with another vocabulary / scorer / scene set. metric_set: ``v1.1`` (default) or ``v2`` (NAVSIM v2
+    one-stage sub-scores; default scorer :data:`V2_SCORER`); the scorer must produce that set.
     """
     t0 = time.perf_counter()
     a: Anchors = as_anchors(anchors)
@@ -657,9 +718,23 @@ def build_cache(
         source = (
             scene_dir_source(scenes_dir) if scenes_dir is not None else navsim_metric_cache_source(navsim_metric_cache)
         )
-    _, version = resolve_scorer(score_fn, require_version=scorer_version is None)
+    fn, version = resolve_scorer(score_fn, require_version=scorer_version is None, metric_set=metric_set)
     if scorer_version is not None:
         version = str(scorer_version)
+    from ..scoring.metric_sets import get_metric_set
+
+    try:
+        wanted = get_metric_set(metric_set).name
+    except ValueError as e:
+        raise CacheError(f"--metric-set: {e}") from None
+    produced = scorer_metric_set(fn)
+    if produced != wanted:
+        raise CacheError(
+            f"--metric-set {wanted}: the scorer {getattr(fn, '__module__', '')}.{getattr(fn, '__name__', fn)} "
+            f"produces the {produced} metric set"
+        )
+    if score_fn is None and wanted != "v1.1":
+        score_fn = V2_SCORER
     if callable(score_fn) and workers > 1 and not ray:
         import pickle
 
@@ -672,7 +747,7 @@ def build_cache(
             ) from None
     plan = plan_shards(source.tasks.keys(), shard_size)
     tokens = [t for chunk in plan for t in chunk]
-    header = make_header(a, version, tokens, shard_size, source.kind)
+    header = make_header(a, version, tokens, shard_size, source.kind, metric_set=wanted)
     with CacheWriter(out_dir, header, plan, source.hashes(tokens)) as writer:
         return _build_into(
             writer, a, source, plan, tokens, version, score_fn, workers, ray, ray_address, start_method, progress, t0

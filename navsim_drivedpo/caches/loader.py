@@ -260,10 +260,12 @@ class PDMSCache:
         ``navsim_drivedpo.scoring.SCORER_VERSION``), whose numbers may differ from what the scorer gives now.
         A cache of another scorer (``--scorer MODULE:FUNCTION``, a GTRS import ``external:*``) was asked for by
         name when it was built and is accepted."""
-        if current is None:
+        if current is None and self.metric_set == "v2":
+            from ..scoring.v2 import SCORER_VERSION as current  # noqa: N811
+        elif current is None:
             from ..scoring import SCORER_VERSION as current  # noqa: N811
         v = str(self.scorer_version)
-        if v.startswith(OUR_SCORER_PREFIX) and v != current:
+        if v.startswith(OUR_SCORER_PREFIXES) and v != current:
             raise CacheError(
                 f"{os.path.join(self.dir, HEADER_NAME)}: scored by scorer version '{v}', this build's scorer is "
                 f"'{current}': the cached scores may differ; rebuild the cache ('drivedpo cache build' into a new "
@@ -285,6 +287,8 @@ class PDMSCache:
 
 #: the ``SCORER_VERSION`` prefix of this package's own PDM scorer (``navsim_drivedpo.scoring``)
 OUR_SCORER_PREFIX = "drivedpo-pdms-"
+#: this package's scorers: the v1.1 PDMS one and the v2 EPDMS one (``scoring.v2.SCORER_VERSION``)
+OUR_SCORER_PREFIXES = (OUR_SCORER_PREFIX, "drivedpo-epdms-")
 
 
 class CacheStaleError(CacheError):

@@ -63,6 +63,7 @@ def _cmd_build(a) -> int:
         score_fn=a.scorer,
         start_method=a.start_method,
         progress=not a.quiet,
+        metric_set=a.metric_set,
     )
     print(_summary(r, "cache build"))
     _print_failures(r.failed)
@@ -155,6 +156,13 @@ def register(sub) -> None:
         default=None,
         metavar="MODULE:FUNCTION",
         help="score function (default navsim_drivedpo.scoring:score_candidates); its module defines SCORER_VERSION",
+    )
+    b.add_argument(
+        "--metric-set",
+        choices=("v1.1", "v2"),
+        default="v1.1",
+        help="NAVSIM v1.1 PDMS sub-scores (default) or NAVSIM v2 one-stage EPDMS sub-scores (scorer "
+        "navsim_drivedpo.scoring.v2:score_candidates_v2); docs/metric_sets.md",
     )
     b.add_argument("--start-method", choices=("forkserver", "spawn"), default=None, help="multiprocessing start method")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

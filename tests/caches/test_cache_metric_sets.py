@@ -190,3 +190,61 @@ def test_v2_pickle_imported_as_v1_fails_with_hint(tmp_path):
     p1.write_bytes(pickle.dumps(v1))
     r = import_gtrs(str(p1), make_anchors(16), str(tmp_path / "c3"), shard_size=2, metric_set="v2")
     assert not r.ok and "import with --metric-set v1.1" in r.failed["a"]
+
+
+def test_build_v2_cache_from_scenes(cache_env, tmp_path):
+    """cache build --metric-set v2: our EPDMS scorer per scene, packed in the v2 layout; rows = the scorer's."""
+    from navsim_drivedpo.caches import build_cache
+    from navsim_drivedpo.caches.builder import V2_SCORER
+    from navsim_drivedpo.scenes.io import list_scene_files, load_scene
+    from navsim_drivedpo.scoring.v2 import SCORER_VERSION, score_candidates_v2
+
+    out = str(tmp_path / "v2")
+    r = build_cache(
+        out, cache_env["a40"], scenes_dir=cache_env["scenes"], shard_size=4, metric_set="v2", progress=False
+    )
+    assert r.ok and r.scenes_scored == 10 and r.scorer_version == SCORER_VERSION
+    c = PDMSCache(out)
+    assert c.metric_set == "v2" and json.load(open(os.path.join(out, "header.json")))["metric_set"] == "v2"
+    c.check_scorer_version()  # the v2 scorer's version is the current one
+    anchors = np.load(cache_env["a40"])
+    f = list_scene_files(cache_env["scenes"])[3]
+    m = load_scene(f, with_sensors=False).metric
+    res = score_candidates_v2(m, anchors, 0.1)
+    g = c.get(m.token)
+    for k in V2.discrete_values:
+        np.testing.assert_array_equal(g[k], getattr(res, k), err_msg=k)
+    assert np.max(np.abs(g["ep"] - res.ep)) <= 0.5 / 32767 + 1e-12
+    assert np.max(np.abs(g["epdms"] - res.score)) <= PACKING_V2.score_bound + 1e-12  # no previous frame: no EC
+    assert verify_cache(out, scenes_dir=cache_env["scenes"], anchors=cache_env["a40"]) == []
+    # resuming the same build is a no-op; a v1.1 build into it is refused (header differs)
+    again = build_cache(
+        out, cache_env["a40"], scenes_dir=cache_env["scenes"], shard_size=4, metric_set="v2", progress=False
+    )
+    assert again.shards_built == 0
+    with pytest.raises(CacheError):
+        build_cache(out, cache_env["a40"], scenes_dir=cache_env["scenes"], shard_size=4, progress=False)
+    # a v1.1 scorer cannot fill a v2 cache
+    with pytest.raises(CacheError, match="produces the v1.1 metric set"):
+        build_cache(
+            str(tmp_path / "bad"),
+            cache_env["a40"],
+            scenes_dir=cache_env["scenes"],
+            score_fn="navsim_drivedpo.caches.testing:fake_score_candidates",
+            metric_set="v2",
+            progress=False,
+        )
+    assert V2_SCORER.endswith(":score_candidates_v2")
+
+
+def test_build_v2_with_workers_is_byte_identical(cache_env, tmp_path):
+    from navsim_drivedpo.caches import build_cache
+
+    from cachehelpers import assert_same_dir
+
+    a = str(tmp_path / "w1")
+    b = str(tmp_path / "w2")
+    kw = dict(scenes_dir=cache_env["scenes"], shard_size=4, metric_set="v2", progress=False)
+    assert build_cache(a, cache_env["a8"], **kw).ok
+    assert build_cache(b, cache_env["a8"], workers=2, **kw).ok
+    assert_same_dir(a, b)
