@@ -113,13 +113,18 @@ def _progress(ctx: ScoringContext, coords: np.ndarray, backend: str = "numpy") -
 
 
 def score_proposals(
-    ctx: ScoringContext, global_poses: np.ndarray, keep_states: bool = False, backend: Optional[str] = None
+    ctx: ScoringContext,
+    global_poses: np.ndarray,
+    keep_states: bool = False,
+    backend: Optional[str] = None,
+    pose_trig=None,
 ) -> ProposalMetrics:
     """Simulate and score proposals given as (P, 41, 3) global reference poses. ``backend``: "numpy" (the
-    reference) or "numba" (compiled hot loops, the same results); default from :func:`resolve_backend`."""
+    reference) or "numba" (compiled hot loops, the same results); default from :func:`resolve_backend`.
+    ``pose_trig`` (numba): (sin, cos) of the reference headings when stage A computed them."""
     backend = resolve_backend(backend)
     if backend == "numba":
-        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state)
+        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state, pose_trig)
         trig = (cos, sin)
     else:
         states = simulate(global_poses, ctx.start_state, backend)
@@ -195,10 +200,12 @@ def score_candidates(
     raw_ref, mult_ref = float(ref.progress_raw[0]), float(ref.nc[0] * ref.dac[0])
     parts = []
     for lo in range(0, len(arr), MAX_CHUNK):
-        poses = candidates_to_global_states(
-            arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us), backend
-        )
-        parts.append(score_proposals(ctx, poses, keep_states=return_states, backend=backend))
+        args = (arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us), backend)
+        if backend == "numba":
+            poses, sin, cos = candidates_to_global_states(*args, return_trig=True)
+            parts.append(score_proposals(ctx, poses, return_states, backend, pose_trig=(sin, cos)))
+        else:
+            parts.append(score_proposals(ctx, candidates_to_global_states(*args), return_states, backend))
     cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("nc", "dac", "ddc", "ttc", "c", "progress_raw")}
     ep = normalise_progress(cat["progress_raw"], cat["nc"] * cat["dac"], raw_ref, mult_ref)
     score = aggregate(cat["nc"], cat["dac"], ep, cat["ttc"], cat["c"], cat["ddc"])

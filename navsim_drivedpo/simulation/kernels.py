@@ -66,25 +66,34 @@ def curvature_rts(v: np.ndarray, dh: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def profile_inputs(poses: np.ndarray):
-    """(P, 41, 3) reference poses -> the element-wise inputs of :func:`.lqr_tracker.fit_profiles` and the tracker:
-    proj (P, 40) displacement along the heading, dh (P, 40) raw heading differences (wrapped by the caller
-    with numpy's arctan2), sin and cos (P, 41) of the headings."""
+def profile_inputs(poses: np.ndarray, sin: np.ndarray, cos: np.ndarray):
+    """(P, 41, 3) reference poses and the sines and cosines (P, 41) of their headings -> the element-wise inputs
+    of :func:`.lqr_tracker.fit_profiles`: proj (P, 40) displacement along the heading and dh (P, 40) the
+    wrapped heading differences (wrap(a) = atan2(sin a, cos a), taken as a itself below 1.5 rad: see
+    :func:`_wrap_small`)."""
     P, K = poses.shape[0], poses.shape[1]
     proj = np.empty((P, K - 1))
     dh = np.empty((P, K - 1))
+    for p in range(P):
+        for k in range(K - 1):
+            dx = poses[p, k + 1, 0] - poses[p, k, 0]
+            dy = poses[p, k + 1, 1] - poses[p, k, 1]
+            proj[p, k] = cos[p, k] * dx + sin[p, k] * dy
+            dh[p, k] = _wrap_small(poses[p, k + 1, 2] - poses[p, k, 2])
+    return proj, dh
+
+
+@njit(cache=True, nogil=True)
+def heading_trig(poses: np.ndarray):
+    """Sines and cosines (P, 41) of the headings of (P, 41, 3) poses."""
+    P, K = poses.shape[0], poses.shape[1]
     sin = np.empty((P, K))
     cos = np.empty((P, K))
     for p in range(P):
         for k in range(K):
             sin[p, k] = math.sin(poses[p, k, 2])
             cos[p, k] = math.cos(poses[p, k, 2])
-        for k in range(K - 1):
-            dx = poses[p, k + 1, 0] - poses[p, k, 0]
-            dy = poses[p, k + 1, 1] - poses[p, k, 1]
-            proj[p, k] = cos[p, k] * dx + sin[p, k] * dy
-            dh[p, k] = poses[p, k + 1, 2] - poses[p, k, 2]
-    return proj, dh, sin, cos
+    return sin, cos
 
 
 @njit(cache=True, nogil=True)
@@ -303,11 +312,15 @@ def knots_to_grid(x, y, h, start, kt, qf, lo, hi):
     """:func:`.trajectory_interpolation.candidates_to_global_states` after the matrix product: knots (N, T)
     (global rear axle before the footprint round trip) plus the start pose (3,) as knot 0 at knot times kt
     (T + 1,) -> (N, Q, 3) states at query times qf (Q,), interpolated between knots lo and hi (Q,) with
-    scipy's linear rule; headings unwrapped (np.unwrap) over the knots and wrapped to [-pi, pi)."""
+    scipy's linear rule; headings unwrapped (np.unwrap) over the knots and wrapped to [-pi, pi). Also returns
+    the sines and cosines (N, Q) of the headings, which the round trip computes (the simulation's profile fit
+    and tracker take them, :func:`profile_inputs`)."""
     N, T = x.shape
     K = T + 1
     Q = qf.shape[0]
     out = np.empty((N, Q, 3))
+    sin = np.empty((N, Q))
+    cos = np.empty((N, Q))
     kx = np.empty(K)
     ky = np.empty(K)
     kh = np.empty(K)
@@ -338,6 +351,12 @@ def knots_to_grid(x, y, h, start, kt, qf, lo, hi):
             yi = (ky[b] - ky[a]) / dt * u + ky[a]
             hv = (kh[b] - kh[a]) / dt * u + kh[a]
             hv = (hv + _PI) % _TWO_PI - _PI
-            out[n, q, 0], out[n, q, 1] = _round_trip(xi, yi, hv)
+            c, s = math.cos(hv), math.sin(hv)
+            cx = xi + REAR_AXLE_TO_CENTER * c
+            cy = yi + REAR_AXLE_TO_CENTER * s
+            out[n, q, 0] = cx + (-REAR_AXLE_TO_CENTER) * c
+            out[n, q, 1] = cy + (-REAR_AXLE_TO_CENTER) * s
             out[n, q, 2] = hv
-    return out
+            sin[n, q] = s
+            cos[n, q] = c
+    return out, sin, cos

@@ -62,16 +62,18 @@ def _fit_matrix(m: int) -> np.ndarray:
     return c
 
 
-def fit_profiles_compiled(poses: np.ndarray):
-    """:func:`fit_profiles` with the element-wise parts compiled (:mod:`.kernels`); the matrix products and the
-    heading wrap stay numpy. Also returns sin and cos (P, 41) of the reference headings."""
-    from .kernels import curvature_rts, profile_inputs, velocity_profile
+def fit_profiles_compiled(poses: np.ndarray, trig=None):
+    """:func:`fit_profiles` with the element-wise parts compiled (:mod:`.kernels`); the matrix products stay
+    numpy (BLAS). ``trig``: the (sin, cos) (P, 41) of the headings when already computed (stage A computes
+    them). Returns v, k and sin, cos."""
+    from .kernels import curvature_rts, heading_trig, profile_inputs, velocity_profile
 
-    proj, dh, sin, cos = profile_inputs(poses)
+    sin, cos = trig if trig is not None else heading_trig(poses)
+    proj, dh = profile_inputs(poses, sin, cos)
     m = proj.shape[1]
     z = (proj @ _fit_matrix(m)) @ _velocity_fit_operator(m).T
     v = velocity_profile(z)
-    return v, curvature_rts(v, wrap(dh)), sin, cos
+    return v, curvature_rts(v, dh), sin, cos
 
 
 def fit_profiles(poses: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

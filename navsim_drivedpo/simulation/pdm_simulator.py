@@ -26,14 +26,15 @@ def initial_state_array(rear_axle: np.ndarray, velocity: np.ndarray, acceleratio
     return s
 
 
-def simulate_with_boxes(reference_poses: np.ndarray, start_state: np.ndarray):
+def simulate_with_boxes(reference_poses: np.ndarray, start_state: np.ndarray, trig=None):
     """The compiled simulation (backend "numba") fused with the ego boxes: (P, 41, 3) global reference poses,
     (11,) start state -> states (P, 41, 11), box coordinates (P, 41, 5, 2) and the heading cosines and sines
-    (P, 41) (:func:`.kernels.simulate_boxes`)."""
+    (P, 41) (:func:`.kernels.simulate_boxes`). ``trig``: (sin, cos) (P, 41) of the reference headings when
+    already computed (:func:`.trajectory_interpolation.candidates_to_global_states` with ``return_trig``)."""
     from .kernels import simulate_boxes
 
     poses = np.ascontiguousarray(reference_poses, dtype=np.float64)
-    v_prof, k_prof, sin, cos = fit_profiles_compiled(poses)
+    v_prof, k_prof, sin, cos = fit_profiles_compiled(poses, trig)
     start = np.ascontiguousarray(start_state, dtype=np.float64)
     return simulate_boxes(poses, sin, cos, v_prof, k_prof, start)
 

@@ -70,12 +70,18 @@ def ego_start_pose(rear_axle: np.ndarray) -> np.ndarray:
 
 
 def candidates_to_global_states(
-    candidates: np.ndarray, interval_s: float, ego_rear_axle: np.ndarray, start_us: int, backend: str = "numpy"
-) -> np.ndarray:
+    candidates: np.ndarray,
+    interval_s: float,
+    ego_rear_axle: np.ndarray,
+    start_us: int,
+    backend: str = "numpy",
+    return_trig: bool = False,
+):
     """(N, T, 3) ego-frame candidate poses at ``interval_s`` (first pose at t = interval_s) -> (N, 41, 3) global.
 
     The current ego state (time ``start_us``) is prepended as knot 0, as NAVSIM does. ``backend`` "numba": the
-    same steps in two compiled kernels (:func:`.kernels.relative_poses`, :func:`.kernels.knots_to_grid`).
+    same steps in two compiled kernels (:func:`.kernels.relative_poses`, :func:`.kernels.knots_to_grid`);
+    ``return_trig`` (numba only): also return the sines and cosines (N, 41) of the headings, as (poses, sin, cos).
     """
     n, T, _ = candidates.shape
     start = ego_start_pose(ego_rear_axle)
@@ -93,7 +99,8 @@ def candidates_to_global_states(
         kt = knot_us.astype(np.float64)
         qf = np.clip(_query_times_us(start_us), knot_us[0], knot_us[-1]).astype(np.float64)
         j = np.clip(np.searchsorted(kt, qf, side="left"), 1, len(kt) - 1)
-        return knots_to_grid(gx, gy, np.arctan2(m10, m00), start, kt, qf, j - 1, j)
+        out, sin, cos = knots_to_grid(gx, gy, np.arctan2(m10, m00), start, kt, qf, j - 1, j)
+        return (out, sin, cos) if return_trig else out
     absolute = relative_to_absolute(candidates.astype(np.float64), start)
     kx, ky = footprint_round_trip(absolute[..., 0], absolute[..., 1], absolute[..., 2])
     x = np.concatenate([np.full((n, 1), start[0]), kx], axis=1)
