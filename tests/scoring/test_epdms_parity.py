@@ -99,3 +99,54 @@ def test_fixtures_exercise_the_v2_metrics():
     assert reset >= {"nc", "ttc", "dac", "ddc", "tlc", "lk"}
     syn = fx["v2_synthetic_no_filter"]
     assert (syn["nc"] == syn["u_nc"]).all() and (syn["nc"] < 1).any()
+
+
+VOCAB = sorted(glob.glob(os.path.join(FIX, "vocab8192", "*.npz")))
+
+
+def _decode(fx):
+    out = {}
+    for k in fx.files:
+        v = fx[k]
+        base = k[2:] if k.startswith("u_") else k
+        if base in DISCRETE and v.dtype == np.uint8:
+            f = np.where(v == 255, np.nan, v.astype(np.float64))
+            out[k] = f / 2.0 if base in ("nc", "ddc") else f
+        else:
+            out[k] = v
+    return out
+
+
+@pytest.mark.parametrize("path", VOCAB, ids=[os.path.basename(p)[:-4] for p in VOCAB])
+def test_full_vocabulary_matches_navsim_v2(path, vocab_8192_path, backend):
+    """All 8192 public anchors at 0.1 s (compact fixtures): every discrete metric equal, EP / EPDMS <= 1e-9."""
+    raw = np.load(path)
+    fx = _decode(raw)
+    with open(vocab_8192_path, "rb") as fh:
+        assert str(fx["vocab_sha256"]) == hashlib.sha256(fh.read()).hexdigest()
+    name, scene = _scene(raw)
+    assert bool(fx["valid"].all())
+    res = score_candidates_v2(scene, np.load(vocab_8192_path), 0.1, backend=backend)
+    for k in DISCRETE:
+        _equal(getattr(res, k), fx[k], f"{name}: {k}")
+    for k in ("ep", "score", "progress_raw"):
+        d = np.abs(getattr(res, k) - fx[k])
+        assert d.max() <= TOL, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"
+
+
+def test_previous_states_argument_overrides_the_block():
+    """EC from an explicit previous frame equals EC from the same frame stored in the scene; without any
+    previous frame EC is NaN and the score is the 14-weight one."""
+    fx = np.load(os.path.join(FIX, "edge", "straight_3lane_lead.npz"))
+    _, scene = _scene(fx)
+    prev, prev_t = scene.v2.previous_states, scene.v2.previous_time_us
+    ref = score_candidates_v2(scene, fx["candidates"], 0.5, backend="numpy")
+    scene.v2.previous_states, scene.v2.previous_time_us = None, None
+    none = score_candidates_v2(scene, fx["candidates"], 0.5, backend="numpy")
+    arg = score_candidates_v2(
+        scene, fx["candidates"], 0.5, backend="numpy", previous_states=prev, previous_time_us=prev_t
+    )
+    assert np.isnan(none.ec).all() and np.array_equal(arg.ec, ref.ec) and np.array_equal(arg.score, ref.score)
+    assert np.array_equal(ref.ec, fx["ec"])
+    changed = ref.ec == 0.0
+    assert changed.any() and (none.score[changed] >= ref.score[changed]).all()

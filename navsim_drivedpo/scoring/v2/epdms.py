@@ -371,13 +371,17 @@ def score_candidates_v2(
     context: Optional[V2Context] = None,
     human_filter: bool = True,
     return_states: bool = False,
+    previous_states: Optional[np.ndarray] = None,
+    previous_time_us: Optional[int] = None,
 ) -> EPDMScores:
     """NAVSIM v2.2 EPDMS (one stage, non-reactive log replay) of (N, T, 3) ego-frame candidates.
 
     Equal to NAVSIM v2.2 ``pdm_score`` with ``PDMScorer(PDMScorerConfig(human_penalty_filter=True))`` and
     ``LogReplayTrafficAgents``, per candidate submitted alone, followed by ``compute_final_scores`` (EC from
     ``scene.v2.previous_states`` when the scene has a previous frame). ``human_filter=False`` turns the
-    filter off (NAVSIM's ``human_penalty_filter`` None / False)."""
+    filter off (NAVSIM's ``human_penalty_filter`` None / False). ``previous_states`` (41, 11) and
+    ``previous_time_us``: the previous frame's simulated states for EC, overriding ``scene.v2``'s (e.g. the
+    states of the trajectory an agent actually chose there)."""
     arr = validate_candidates(candidates, interval_s)
     backend = resolve_backend(backend)
     t0 = time.perf_counter()
@@ -386,15 +390,23 @@ def score_candidates_v2(
     ref = proposal_metrics_v2(v2ctx, v2ctx.ctx.reference_poses[None], backend)
     raw_ref, mult_ref = float(ref["progress_raw"][0]), float(multiplier_product(ref)[0])
     v2 = scene.v2
-    ec_gap = None
-    if v2 is not None and v2.has_previous:  # NAVSIM: round((start_time - previous start_time) / 0.1)
-        ec_gap = round((start_us * 1e-6 - int(v2.previous_time_us) * 1e-6) / 0.1)
+    ec_gap, prev_states = None, None
+    if previous_states is not None:
+        if previous_time_us is None:
+            raise ValueError("previous_states needs previous_time_us")
+        prev_states, prev_us = np.asarray(previous_states, dtype=np.float64), int(previous_time_us)
+        if prev_states.shape != (NUM_STEPS, 11):
+            raise ValueError(f"previous_states: expected shape (41, 11), got {prev_states.shape}")
+    elif v2 is not None and v2.has_previous:
+        prev_states, prev_us = v2.previous_states, int(v2.previous_time_us)
+    if prev_states is not None:  # NAVSIM: round((start_time - previous start_time) / 0.1)
+        ec_gap = round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
     parts, ec_parts = [], []
     for lo in range(0, len(arr), MAX_CHUNK):
         poses = candidates_to_global_states(arr[lo : lo + MAX_CHUNK], float(interval_s), rear, start_us, backend)
         part = proposal_metrics_v2(v2ctx, poses, backend)
         if ec_gap is not None:
-            ec_parts.append(two_frame_extended_comfort(part["states"], v2.previous_states, ec_gap))
+            ec_parts.append(two_frame_extended_comfort(part["states"], prev_states, ec_gap))
         if not return_states:
             part["states"] = part["states"][:, :0]
         parts.append(part)
