@@ -53,7 +53,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|wrote [0-9]* scenes[^,]*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
@@ -89,6 +89,11 @@ step 5_pdm_score 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_scor
     train_test_split=e2e_tiny_test agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
     metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_navtest \
     "agent.checkpoint_path='"'$CK2'"'"'
+# the anchors' own 40 poses at 0.1 s instead of NAVSIM's 8 at 0.5 s (docs/navsim.md, step 5)
+step 5_pdm_score_40_poses 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=drivedpo_agent experiment_name=drivedpo_eval_40 \
+    train_test_split=e2e_tiny_test agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
+    metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_navtest "agent.trajectory_sampling=null" \
+    "agent.checkpoint_path='"'$CK2'"'"'
 # the same scoring with NAVSIM's own human agent: a check of the dataset (map, logs, metric cache)
 step 5_pdm_score_human_agent 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=human_agent experiment_name=human_eval \
     train_test_split=e2e_tiny_test metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_navtest'
@@ -98,13 +103,22 @@ step 6_submission 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_
     agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
     team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
     "agent.checkpoint_path='"'$CK2'"'"'
+# what the submission holds (a pickle this run's step 6 wrote)
+step 6_submission_check 'python -c "
+import glob, pickle, sys
+path = sorted(glob.glob(sys.argv[1] + \"/drivedpo_submission/*/submission.pkl\"))[-1]
+sub = pickle.load(open(path, \"rb\"))
+pred = sub[\"predictions\"][0]
+t = next(iter(pred.values()))
+print(\"submission: keys\", sorted(sub), \"-\", len(pred), \"trajectories of\", t.poses.shape, \"poses at\", t.trajectory_sampling.interval_length, \"s\")
+" $NAVSIM_EXP_ROOT'
 
 {
     echo
     echo "Checkpoints: stage 1 \`${CK1#$E2E_ROOT/}\`, stage 2 \`${CK2#$E2E_ROOT/}\` (under \$E2E_ROOT)."
     echo "Stage 2's composed config: $(grep -h "init_checkpoint_path\|^  loss" "$NAVSIM_EXP_ROOT"/drivedpo_stage2_dpo/*/code/hydra/config.yaml 2>/dev/null | sed 's/^ *//' | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | paste -sd ';' -)"
     echo
-    echo "Commands (as run; \`\$CK1\` / \`\$CK2\` = the checkpoints above): see logs/commands.txt"
+    echo "The commands as run (checkpoint paths expanded): logs/commands.txt; each step's output: logs/<step>.log."
 } >> "$SUMMARY"
 cat "$SUMMARY"
 exit $FAILED
