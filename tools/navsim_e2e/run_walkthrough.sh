@@ -53,7 +53,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
@@ -71,6 +71,9 @@ step 1_metric_cache_test 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_
 step 2_cache_build 'drivedpo cache build --anchors $NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
     --navsim-metric-cache $NAVSIM_EXP_ROOT/metric_cache_navtrain --out $NAVSIM_EXP_ROOT/drivedpo_pdms_navtrain'
 step 2_cache_verify 'drivedpo cache verify $NAVSIM_EXP_ROOT/drivedpo_pdms_navtrain'
+# our cache against NAVSIM's own pdm_score, 64 anchors per scene (the map path: a real nuPlan map API)
+step 2_cache_parity "python $HERE/check_parity.py --metric-cache \$NAVSIM_EXP_ROOT/metric_cache_navtrain \
+    --pdms-cache \$NAVSIM_EXP_ROOT/drivedpo_pdms_navtrain --anchors \$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy"
 
 step 3_stage1 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_training.py agent=drivedpo_agent experiment_name=drivedpo_stage1 \
     train_test_split=e2e_tiny_trainval agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
