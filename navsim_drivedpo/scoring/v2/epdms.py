@@ -221,32 +221,37 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
     return out.reshape(pts.shape[:-1])
 
 
+TLC_BLOCK = 5  # steps tested together (proposals that already failed are dropped between blocks)
+
+
 def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
     """(P,) TLC: 0 once the ego box intersects (touching counts) a red-light polygon of the same step.
 
-    Step by step, for the proposals still compliant: a bounding-circle test against the polygon's box, then a
-    box corner strictly inside the polygon decides a hit; the remaining pairs go to shapely ``intersects``."""
+    In blocks of steps, for the proposals still compliant: a bounding-circle test against the polygon's box,
+    then a box corner strictly inside the polygon decides a hit; the remaining pairs go to shapely
+    ``intersects``. Only whether some step hits matters, so the order of the tests does not."""
     P = coords.shape[0]
     tlc = np.ones(P)
-    if not v2ctx.red:
-        return tlc
-    per_step: Dict[int, List[int]] = {}
-    for i, steps in v2ctx.red.items():
-        for t in steps:
-            per_step.setdefault(int(t), []).append(i)
     r = EGO_RADIUS + 1e-6
-    for t in sorted(per_step):
-        for i in per_step[t]:
-            poly = v2ctx.ctx.polygons[i]
-            b = v2ctx.ctx.poly_bounds[i]
-            cx, cy = coords[:, t, 4, 0], coords[:, t, 4, 1]
-            p = np.flatnonzero((tlc > 0.0) & (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r))
-            if len(p) == 0:
+    for i, steps in v2ctx.red.items():
+        poly = v2ctx.ctx.polygons[i]
+        b = v2ctx.ctx.poly_bounds[i]
+        for lo in range(0, len(steps), TLC_BLOCK):
+            st = steps[lo : lo + TLC_BLOCK]
+            alive = np.flatnonzero(tlc > 0.0)
+            if len(alive) == 0:
+                return tlc
+            cen = coords[alive[:, None], st[None, :], 4]  # (A, S, 2), gathers only those steps
+            cx, cy = cen[..., 0], cen[..., 1]
+            near = (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r)
+            pi, ti = np.nonzero(near)
+            if len(pi) == 0:
                 continue
+            p, t = alive[pi], st[ti]
             quads = coords[p, t, :4]
             inside = shapely.contains_xy(poly, quads[..., 0].ravel(), quads[..., 1].ravel()).reshape(-1, 4).any(axis=1)
             hit = inside.copy()
-            rest = np.flatnonzero(~inside)
+            rest = np.flatnonzero(~inside & ~np.isin(p, p[inside]))  # proposals without a certain hit yet
             if len(rest):
                 ring = quads[rest]
                 hit[rest] = shapely.intersects(poly, shapely.polygons(np.concatenate([ring, ring[:, :1]], axis=1)))
