@@ -40,7 +40,14 @@ def _cmd_evaluate(a) -> int:
         print(f"drivedpo evaluate: skipping {spec}: {e}", file=sys.stderr)
 
     run = evaluate_agents(
-        a.agent, a.scenes, a.out, checkpoint=a.checkpoint, split=a.split, progress=not a.quiet, on_skip=skip
+        a.agent,
+        a.scenes,
+        a.out,
+        checkpoint=a.checkpoint,
+        split=a.split,
+        progress=not a.quiet,
+        on_skip=skip,
+        metric_set=a.metric_set,
     )
     if not run.evaluated:
         return NOTHING_RAN
@@ -62,6 +69,12 @@ def register(sub) -> None:
     e.add_argument("--scenes", required=True, help="scene directory (manifest.json + *.scene.npz)")
     e.add_argument("--out", required=True, help="output directory: pdm_scores.csv, failures.json, summary.txt")
     e.add_argument("--split", help="only this split of the manifest (train / val / test)")
+    e.add_argument(
+        "--metric-set",
+        choices=("v1.1", "v2"),
+        default="v1.1",
+        help="NAVSIM v1.1 PDMS (default) or NAVSIM v2 EPDMS, one stage (NAVSIM v2's one-stage CSV columns)",
+    )
     e.add_argument("--fail-on-invalid", action="store_true", help="exit status 1 when any token failed")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.add_argument("--force", action="store_true", help="replace the results of an earlier run in --out")

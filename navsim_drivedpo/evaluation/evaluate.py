@@ -7,7 +7,16 @@ trajectory's ``trajectory_sampling``) -> one row with NAVSIM's columns, in NAVSI
     token, valid, no_at_fault_collisions, drivable_area_compliance, ego_progress,
     time_to_collision_within_bound, comfort, driving_direction_compliance, score
 
-plus ``family`` (the scenario family; empty for the average row).  As in NAVSIM, any exception (loading,
+plus ``family`` (the scenario family; empty for the average row).  With ``metric_set="v2"`` the scorer is our
+NAVSIM-v2.2-exact EPDMS scorer (:func:`navsim_drivedpo.scoring.v2.score_candidates_v2`, one stage, log replay)
+and the columns are those of NAVSIM v2's ``run_pdm_score_one_stage.py``::
+
+    token, valid, no_at_fault_collisions, drivable_area_compliance, driving_direction_compliance,
+    traffic_light_compliance, ego_progress, time_to_collision_within_bound, lane_keeping, history_comfort,
+    two_frame_extended_comfort, score
+
+with the average row called ``average_all_frames`` as there (EC is NaN for a scene without a previous frame and
+then left out of its score and of the average, as NAVSIM does).  As in NAVSIM, any exception (loading,
 agent, scoring) gives a row with ``valid=False`` and NaN metrics, the run goes on, and the final
 ``average`` row is the column mean with ``skipna=True`` (failed tokens are excluded, not counted as 0)
 with ``valid = all(valid)``.  Unlike NAVSIM, failures are never only printed: they are counted, listed
@@ -83,6 +92,77 @@ _FROM_SCORER = {
     "driving_direction_compliance": "ddc",
     "score": "score",
 }
+#: NAVSIM v2 ``PDMResults`` columns + EC and score, in ``run_pdm_score_one_stage.py``'s order
+METRIC_COLUMNS_V2 = [
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "driving_direction_compliance",
+    "traffic_light_compliance",
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "lane_keeping",
+    "history_comfort",
+    "two_frame_extended_comfort",
+    "score",
+]
+NAVSIM_COLUMNS_V2 = ["token", "valid"] + METRIC_COLUMNS_V2
+SHORT_NAMES_V2 = {
+    **SHORT_NAMES,
+    "traffic_light_compliance": "TLC",
+    "lane_keeping": "LK",
+    "history_comfort": "HC",
+    "two_frame_extended_comfort": "EC",
+    "score": "EPDMS",
+}
+_FROM_SCORER_V2 = {c: {"two_frame_extended_comfort": "ec"}.get(c, c) for c in METRIC_COLUMNS_V2}
+_FROM_SCORER_V2.update(
+    {
+        "no_at_fault_collisions": "nc",
+        "drivable_area_compliance": "dac",
+        "driving_direction_compliance": "ddc",
+        "traffic_light_compliance": "tlc",
+        "ego_progress": "ep",
+        "time_to_collision_within_bound": "ttc",
+        "lane_keeping": "lk",
+        "history_comfort": "hc",
+    }
+)
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """The evaluation table of one metric set: metric columns, short names, name of the average row."""
+
+    metric_set: str
+    metric_columns: List[str]
+    short_names: Dict[str, str]
+    from_scorer: Dict[str, str]
+    average_token: str
+
+    @property
+    def navsim_columns(self) -> List[str]:
+        return ["token", "valid"] + self.metric_columns
+
+    @property
+    def columns(self) -> List[str]:
+        return self.navsim_columns + ["family"]
+
+
+TABLES = {
+    "v1.1": TableSpec("v1.1", METRIC_COLUMNS, SHORT_NAMES, _FROM_SCORER, "average"),
+    "v2": TableSpec("v2", METRIC_COLUMNS_V2, SHORT_NAMES_V2, _FROM_SCORER_V2, "average_all_frames"),
+}
+#: the rows that are aggregates, not tokens (both sets')
+AVERAGE_TOKENS = ("average", "average_all_frames")
+
+
+def table_spec(metric_set: Any = None) -> TableSpec:
+    """The :class:`TableSpec` of a metric set (``v1.1`` default, ``v2``)."""
+    from ..scoring.metric_sets import get_metric_set
+
+    return TABLES[get_metric_set(metric_set).name]
+
+
 CSV_NAME = "pdm_scores.csv"
 FAILURES_NAME = "failures.json"
 SUMMARY_NAME = "summary.txt"
@@ -119,13 +199,19 @@ def trajectory_array(trajectory: Any) -> Tuple[np.ndarray, float]:
     return poses.astype(np.float64), float(dt)
 
 
-def score_trajectory(metric_scene: Any, trajectory: Any) -> Dict[str, float]:
-    """NAVSIM's metric columns for one trajectory on one metric scene."""
-    from ..scoring import score_candidates
-
+def score_trajectory(metric_scene: Any, trajectory: Any, metric_set: Any = None) -> Dict[str, float]:
+    """NAVSIM's metric columns for one trajectory on one metric scene (v1.1 PDMS, or v2 EPDMS one stage)."""
+    spec = table_spec(metric_set)
     poses, dt = trajectory_array(trajectory)
-    s = score_candidates(metric_scene, poses[None], dt)
-    return {col: float(getattr(s, key)[0]) for col, key in _FROM_SCORER.items()}
+    if spec.metric_set == "v2":
+        from ..scoring.v2 import score_candidates_v2
+
+        s = score_candidates_v2(metric_scene, poses[None], dt)
+    else:
+        from ..scoring import score_candidates
+
+        s = score_candidates(metric_scene, poses[None], dt)
+    return {col: float(getattr(s, key)[0]) for col, key in spec.from_scorer.items()}
 
 
 def call_agent(agent: Any, record: Any) -> Any:
@@ -148,31 +234,34 @@ def call_agent(agent: Any, record: Any) -> Any:
     return agent.compute_trajectory(agent_input)
 
 
-def _nan_row(token: str, family: Optional[str]) -> Dict[str, Any]:
+def _nan_row(token: str, family: Optional[str], spec: Optional[TableSpec] = None) -> Dict[str, Any]:
+    spec = spec or TABLES["v1.1"]
     row: Dict[str, Any] = {"token": token, "valid": False}
-    row.update({c: float("nan") for c in METRIC_COLUMNS})
+    row.update({c: float("nan") for c in spec.metric_columns})
     row["family"] = family or ""
     return row
 
 
-def _table(rows: List[Dict[str, Any]]) -> pd.DataFrame:
-    df = pd.DataFrame(rows, columns=COLUMNS)
+def _table(rows: List[Dict[str, Any]], spec: Optional[TableSpec] = None) -> pd.DataFrame:
+    spec = spec or TABLES["v1.1"]
+    df = pd.DataFrame(rows, columns=spec.columns)
     df["valid"] = df["valid"].astype(bool)
-    for c in METRIC_COLUMNS:
+    for c in spec.metric_columns:
         df[c] = df[c].astype(float)
-    avg: Dict[str, Any] = {c: df[c].mean(skipna=True) for c in METRIC_COLUMNS}  # NaN when no row is valid
-    avg.update(token="average", valid=bool(df["valid"].all()), family="")
+    avg: Dict[str, Any] = {c: df[c].mean(skipna=True) for c in spec.metric_columns}  # NaN when no row is valid
+    avg.update(token=spec.average_token, valid=bool(df["valid"].all()), family="")
     df.loc[len(df)] = avg
     df["valid"] = df["valid"].astype(bool)
     return df
 
 
 def evaluate_records(
-    agent: Any, entries: Sequence[SceneEntry], progress: bool = False
+    agent: Any, entries: Sequence[SceneEntry], progress: bool = False, metric_set: Any = None
 ) -> Tuple[pd.DataFrame, List[Failure]]:
     """Rows (with the average row) and failures; no files written, ``initialize()`` not called."""
     from ..scenes.io import load_scene
 
+    spec = table_spec(metric_set)
     rows: List[Dict[str, Any]] = []
     failures: List[Failure] = []
     it: Any = entries
@@ -187,13 +276,13 @@ def evaluate_records(
             token = record.metric.token or token
             family = family or record.metric.family
             row = {"token": token, "valid": True}
-            row.update(score_trajectory(record.metric, call_agent(agent, record)))
+            row.update(score_trajectory(record.metric, call_agent(agent, record), spec.metric_set))
             row["family"] = family or ""
             rows.append(row)
         except Exception as exc:  # NAVSIM: any exception -> valid=False, the run goes on
             failures.append(Failure(token, e.path, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
-            rows.append(_nan_row(token, family))
-    return _table(rows), failures
+            rows.append(_nan_row(token, family, spec))
+    return _table(rows, spec), failures
 
 
 def _agent_name(agent: Any) -> str:
@@ -213,12 +302,14 @@ def evaluate_agent(
     csv_name: str = CSV_NAME,
     progress: bool = False,
     verbose: bool = True,
+    metric_set: Any = None,
 ) -> pd.DataFrame:
     """PDM-score ``agent`` on ``scene_files`` (a scene directory or a list of ``*.scene.npz``) and write
     ``out_dir/pdm_scores.csv`` (NAVSIM's columns + family, the ``average`` row last, written like NAVSIM's
     ``DataFrame.to_csv`` with its index column), ``failures.json`` and ``summary.txt`` (all atomically).
 
     Calls ``agent.initialize()`` first (as NAVSIM's ``run_pdm_score`` does) unless ``initialize=False``.
+    ``metric_set="v2"``: NAVSIM v2's EPDMS and its one-stage columns (module docstring).
     Returns the table; ``df.attrs`` holds ``failures`` (list of dicts), ``csv_path``, ``agent``, ``seconds``.
     """
     entries = select_scenes(scene_files, split)
@@ -228,7 +319,7 @@ def evaluate_agent(
     t0 = time.perf_counter()
     if initialize:
         agent.initialize()
-    df, failures = evaluate_records(agent, entries, progress=progress)
+    df, failures = evaluate_records(agent, entries, progress=progress, metric_set=metric_set)
     seconds = time.perf_counter() - t0
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, csv_name)
@@ -242,33 +333,46 @@ def evaluate_agent(
     if verbose:
         print(text, end="")
     df.attrs.update(
-        failures=[asdict(f) for f in failures], csv_path=csv_path, agent=_agent_name(agent), seconds=seconds
+        failures=[asdict(f) for f in failures],
+        csv_path=csv_path,
+        agent=_agent_name(agent),
+        seconds=seconds,
+        metric_set=table_spec(metric_set).metric_set,
     )
     return df
 
 
+def csv_metric_set(df: pd.DataFrame) -> str:
+    """``"v2"`` for a table with NAVSIM v2's columns (``lane_keeping``), else ``"v1.1"``."""
+    return "v2" if "lane_keeping" in df.columns and "comfort" not in df.columns else "v1.1"
+
+
 def read_scores_csv(path: str) -> pd.DataFrame:
-    """An evaluation CSV (ours or NAVSIM's ``run_pdm_score`` output), index column dropped."""
+    """An evaluation CSV (ours or NAVSIM's ``run_pdm_score`` output; v1.1 or v2 one-stage columns), index column
+    dropped; ``df.attrs["metric_set"]`` says which."""
     df = pd.read_csv(path)
     unnamed = [c for c in df.columns if str(c).startswith("Unnamed")]
     df = df.drop(columns=unnamed)
-    missing = [c for c in NAVSIM_COLUMNS if c not in df.columns]
+    spec = TABLES[csv_metric_set(df)]
+    missing = [c for c in spec.navsim_columns if c not in df.columns]
     if missing:
         raise ValueError(f"{path}: not a PDM score CSV (missing columns {missing})")
+    df.attrs["metric_set"] = spec.metric_set
     if df["valid"].dtype != bool:
         df["valid"] = df["valid"].astype(str).str.lower().isin(["true", "1"])
     return df
 
 
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
-    """Per-family and overall counts and mean metrics of the valid rows (the ``average`` row ignored)."""
-    rows = df[df["token"] != "average"]
+    """Per-family and overall counts and mean metrics of the valid rows (the average row ignored)."""
+    spec = TABLES[csv_metric_set(df)]
+    rows = df[~df["token"].isin(AVERAGE_TOKENS)]
     fam = rows["family"].fillna("").astype(str) if "family" in rows else pd.Series([""] * len(rows), index=rows.index)
 
     def one(sub: pd.DataFrame) -> Dict[str, Any]:
         out: Dict[str, Any] = {"n": len(sub), "failed": int((~sub["valid"]).sum())}
-        for c in METRIC_COLUMNS:
-            out[SHORT_NAMES[c]] = sub.loc[sub["valid"], c].mean()
+        for c in spec.metric_columns:
+            out[spec.short_names[c]] = sub.loc[sub["valid"], c].mean()
         return out
 
     table = {"all": one(rows)}
@@ -279,7 +383,9 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
 
 def format_summary(df: pd.DataFrame, failures: Optional[List[Failure]] = None, title: str = "") -> str:
     s = summarize(df)
-    cols = ["n", "failed"] + [SHORT_NAMES[c] for c in METRIC_COLUMNS]
+    spec = TABLES[csv_metric_set(df)]
+    short = spec.short_names
+    cols = ["n", "failed"] + [short[c] for c in spec.metric_columns]
     width = max([len("family")] + [len(str(i)) for i in s.index])
     lines = []
     if title:
@@ -287,15 +393,14 @@ def format_summary(df: pd.DataFrame, failures: Optional[List[Failure]] = None, t
     lines.append(f"{'family':<{width}}" + "".join(f"{c:>7}" for c in cols))
     for name, r in s.iterrows():
         cells = [f"{int(r['n']):>7d}", f"{int(r['failed']):>7d}"]
-        cells += [
-            f"{r[SHORT_NAMES[c]]:>7.3f}" if np.isfinite(r[SHORT_NAMES[c]]) else f"{'nan':>7}" for c in METRIC_COLUMNS
-        ]
+        cells += [f"{r[short[c]]:>7.3f}" if np.isfinite(r[short[c]]) else f"{'nan':>7}" for c in spec.metric_columns]
         lines.append(f"{str(name):<{width}}" + "".join(cells))
-    n_fail = int((~df.loc[df["token"] != "average", "valid"]).sum())
-    n = int((df["token"] != "average").sum())
+    is_row = ~df["token"].isin(AVERAGE_TOKENS)
+    n_fail = int((~df.loc[is_row, "valid"]).sum())
+    n = int(is_row.sum())
     lines.append(
-        f"valid: {n - n_fail} / {n}; PDMS (mean score of valid rows) = "
-        + (f"{df.loc[df['token'] == 'average', 'score'].iloc[0]:.4f}" if n - n_fail else "nan")
+        f"valid: {n - n_fail} / {n}; {short['score']} (mean score of valid rows) = "
+        + (f"{df.loc[df['token'] == spec.average_token, 'score'].iloc[0]:.4f}" if n - n_fail else "nan")
     )
     if n_fail:
         lines.append(f"FAILED tokens ({n_fail}, excluded from the average):")
@@ -303,6 +408,6 @@ def format_summary(df: pd.DataFrame, failures: Optional[List[Failure]] = None, t
             for f in failures:
                 lines.append(f"  {f.token}: {f.error}")
         else:
-            for t in df.loc[(df["token"] != "average") & ~df["valid"], "token"]:
+            for t in df.loc[is_row & ~df["valid"], "token"]:
                 lines.append(f"  {t}")
     return "\n".join(lines) + "\n"

@@ -27,6 +27,7 @@ def evaluate_agents(
     split: Optional[str] = None,
     progress: bool = False,
     on_skip=None,
+    metric_set: Optional[str] = None,
 ) -> AgentsRun:
     """Evaluate several agents (builtin names or YAMLs) on ``scenes``: one sub-folder of ``out_dir`` each (named after
     the builtin or the YAML file), or ``out_dir`` itself for one agent. An unavailable agent is skipped (reported
@@ -47,7 +48,7 @@ def evaluate_agents(
             if on_skip is not None:
                 on_skip(spec, e)
             continue
-        df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True)
+        df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True, metric_set=metric_set)
         run.evaluated.append(spec)
         if df.attrs.get("failures"):
             run.with_failures.append(spec)
