@@ -140,3 +140,40 @@ def comfort_checks(states: np.ndarray) -> np.ndarray:
 def comfort(states: np.ndarray) -> np.ndarray:
     """(P, T, 11) -> (P,) float 1.0 when all six checks pass, else 0.0."""
     return np.all(comfort_checks(states), axis=-1).astype(np.float64)
+
+
+def _nonzero_rows(F: np.ndarray) -> np.ndarray:
+    """(2, m) the first and one past the last nonzero row of every column of F (0, 0 for a zero column)."""
+    nz = F != 0.0
+    any_ = nz.any(axis=0)
+    k0 = np.where(any_, nz.argmax(axis=0), 0)
+    k1 = np.where(any_, F.shape[0] - nz[::-1].argmax(axis=0), 0)
+    return np.stack([k0, k1]).astype(np.int64)
+
+
+@lru_cache(maxsize=8)
+def _compiled_inputs(n_time: int):
+    t = np.arange(0, n_time).astype(np.float64) * 0.1
+    dx = float(np.diff(t).mean()) if n_time > 1 else 0.1
+    mats = (
+        _filter_matrix(n_time, n_time, 2, 0, 1.0),
+        _filter_matrix(n_time, 8, 2, 0, 1.0),
+        _filter_matrix(n_time, n_time, 2, 1, dx),
+        _filter_matrix(n_time, 5, 3, 2, dx),
+        _filter_matrix(n_time, 5, 2, 1, dx),
+    )
+    rows = np.stack([_nonzero_rows(F.T) for F in mats])  # per row k: its nonzero columns
+    bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
+    return tuple(np.ascontiguousarray(F) for F in mats), rows, bounds
+
+
+def comfort_compiled(states: np.ndarray) -> np.ndarray:
+    """:func:`comfort` in one compiled pass per candidate (:func:`.kernels.comfort_flags`): the same filter
+    matrices, rounding and strict bounds, the filter products as FMA chains (bit-identical to numpy's matmul on
+    full chunks here; elsewhere within an ulp before the 8-decimal rounding)."""
+    from .kernels import comfort_flags
+
+    if states.shape[1] < 5:
+        return comfort(states)
+    mats, rows, bounds = _compiled_inputs(int(states.shape[1]))
+    return comfort_flags(np.ascontiguousarray(states, dtype=np.float64), mats, rows, bounds)

@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 
 from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
+from ..simulation.kernels import _fma
 
 HIT, AMBIGUOUS_PAIR = 1, 2  # kinds of the contact records of :func:`contact_pairs`
 CHUNK = 8  # steps per bounding box of the broad phase
@@ -530,4 +531,102 @@ def oncoming_progress_max(coords, oncoming, horizon):
             for t in range(T):
                 best = max(best, _numpy_sum(prog, max(0, t - horizon), t + 1))
             out[p] = best
+    return out
+
+
+# --- comfort (:func:`.comfort.comfort`): the six Savitzky-Golay checks per candidate. Each filter product is
+# accumulated with one fused multiply-add per term in ascending k, which is what numpy's matmul (OpenBLAS's
+# dgemm kernels) returns for (8192, 41) @ (41, 41) on this machine (bit-identical, tests/scoring); terms
+# whose weight is zero are skipped (an FMA with a zero weight returns its accumulator, up to the sign of a
+# zero). numpy's round(x, 8) is x * 1e8, rint, / 1e8.
+@njit(inline="always")
+def _round8(v):
+    return np.rint(v * 1e8) / 1e8
+
+
+@njit(inline="always")
+def _filter_into(x, F, j0, j1, out):
+    """out[j] = sum_k x[k] F[k, j]: row k adds to its nonzero columns j0[k]..j1[k] - 1, so every out[j] is an
+    FMA chain in ascending k (the inner loop runs over independent accumulators: it vectorizes)."""
+    for j in range(out.shape[0]):
+        out[j] = 0.0
+    for k in range(x.shape[0]):
+        xk = x[k]
+        for j in range(j0[k], j1[k]):
+            out[j] = _fma(xk, F[k, j], out[j])
+
+
+@njit(inline="always")
+def _all_within(v, lo, hi):
+    for j in range(v.shape[0]):
+        if not (v[j] > lo and v[j] < hi):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def comfort_flags(states, mats, rows, bounds):
+    """(P, T, 11) states -> (P,) 1.0 where all six comfort checks pass, else 0.0. mats: the filter matrices
+    (acceleration window T, acceleration window 8, jerk window T deriv 1, yaw window 5 deriv 2 and deriv 1),
+    rows (5, 2, T): their nonzero column range per row; bounds: lon lo, lon hi, lat, jerk, lon jerk, yaw acc,
+    yaw rate."""
+    f_acc, f_smooth, f_jerk, f_yacc, f_yrate = mats
+    P, T = states.shape[0], states.shape[1]
+    out = np.zeros(P)
+    ax = np.empty(T)
+    ay = np.empty(T)
+    mag = np.empty(T)
+    uh = np.empty(T)
+    v = np.empty(T)
+    w = np.empty(T)
+    two_pi = 2.0 * np.pi
+    for p in range(P):
+        lateral = False
+        for t in range(T):
+            ax[t] = states[p, t, 5]
+            ay[t] = states[p, t, 6]
+            mag[t] = math.hypot(ax[t], ay[t])
+            lateral = lateral or ay[t] != 0.0
+        _filter_into(ax, f_acc, rows[0, 0], rows[0, 1], v)
+        for t in range(T):
+            v[t] = _round8(v[t])
+        if not _all_within(v, bounds[0], bounds[1]):
+            continue
+        if lateral:  # (the simulation's ay is 0: its filtered values are zeros, inside the bounds)
+            _filter_into(ay, f_acc, rows[0, 0], rows[0, 1], v)
+            for t in range(T):
+                v[t] = _round8(v[t])
+            if not _all_within(v, -bounds[2], bounds[2]):
+                continue
+        ok = True
+        for a, lim in ((mag, bounds[3]), (ax, bounds[4])):
+            _filter_into(a, f_smooth, rows[1, 0], rows[1, 1], w)
+            for t in range(T):
+                w[t] = _round8(w[t])
+            _filter_into(w, f_jerk, rows[2, 0], rows[2, 1], v)
+            for t in range(T):
+                v[t] = _round8(v[t])
+            if not _all_within(v, -lim, lim):
+                ok = False
+                break
+        if not ok:
+            continue
+        # _phase_unwrap: adj = cumsum(rint(diff(h) / 2 pi)), uh = h - 2 pi adj
+        adj = 0.0
+        uh[0] = states[p, 0, 2] - two_pi * 0.0
+        for t in range(1, T):
+            r = np.rint((states[p, t, 2] - states[p, t - 1, 2]) / two_pi)
+            adj = adj + r if t > 1 else r
+            uh[t] = states[p, t, 2] - two_pi * adj
+        _filter_into(uh, f_yacc, rows[3, 0], rows[3, 1], v)
+        for t in range(T):
+            v[t] = _round8(v[t])
+        if not _all_within(v, -bounds[5], bounds[5]):
+            continue
+        _filter_into(uh, f_yrate, rows[4, 0], rows[4, 1], v)
+        for t in range(T):
+            v[t] = _round8(v[t])
+        if not _all_within(v, -bounds[6], bounds[6]):
+            continue
+        out[p] = 1.0
     return out

@@ -20,7 +20,7 @@ from ..simulation.pdm_simulator import simulate, simulate_with_boxes
 from ..simulation.trajectory_interpolation import candidates_to_global_states
 from .allocator import keep_freed_memory
 from .collisions import no_at_fault_collisions, time_to_collision
-from .comfort import comfort
+from .comfort import comfort, comfort_compiled
 from .ego_areas import ego_areas
 from .ego_geometry import ego_coords
 from .metrics import WEIGHTS, pdms  # noqa: F401  (WEIGHTS re-exported)
@@ -135,7 +135,7 @@ def score_proposals(
     ddc = _ddc(coords, oncoming, backend)
     progress = _progress(ctx, coords, backend)
     ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig)
-    c = comfort(states)
+    c = comfort_compiled(states) if backend == "numba" else comfort(states)
     return ProposalMetrics(nc, dac, ddc, ttc, c, progress, states if keep_states else None)
 
 
