@@ -136,50 +136,41 @@ def box_contacts(
     return p, t, o
 
 
-def compiled_contacts(ctx, coords, cos, sin, step_offset, dxy=None, speed=None):
-    """:func:`box_contacts` (``first_only``) with the compiled broad phase (:func:`.kernels.contact_pairs`):
-    ego boxes ``coords`` (P, T, 5, 2), their centres translated by ``dxy * step_offset * 0.1`` when ``dxy``
-    ((P, T) x and y velocities) is given (TTC), pairs eligible where ``speed >= TTC_SPEED`` when ``speed`` is
-    given. Margins within AMBIGUOUS of zero are decided by GEOS, as in the numpy path."""
+def compiled_contacts(ctx, states, coords, cos, sin, offsets=(0,), ttc=False):
+    """:func:`box_contacts` (``first_only``) with the compiled broad phase (:func:`.kernels.contact_pairs`), for
+    every step offset s of ``offsets`` in one pass: ego boxes ``coords`` (P, T, 5, 2) of ``states`` (P, T, 11);
+    with ``ttc`` their centres are translated by (cos h * speed, sin h * speed) * s * 0.1 and pairs are
+    eligible where speed >= TTC_SPEED. Margins within AMBIGUOUS of zero are decided by GEOS, as in the numpy
+    path. Returns (p, t, o, offset index), the first contact t of each (p, offset, o)."""
     from .kernels import HIT, contact_pairs
 
     objs = ctx.objects
-    P = coords.shape[0]
     if len(objs.tokens) == 0:
-        return (np.zeros(0, int),) * 3
-    dt = float(step_offset) * 0.1
-    shifted = dxy is not None
-    dummy = np.zeros((1, 1))
-    ego = (
-        coords,
-        dxy[0] if shifted else dummy,
-        dxy[1] if shifted else dummy,
-        dt,
-        shifted,
-        cos,
-        sin,
-        speed if speed is not None else dummy,
-        TTC_SPEED,
-        speed is not None,
-    )
+        return (np.zeros(0, int),) * 4
     obj = (objs.centers, objs.present, objs.cos, objs.sin, objs.half_length, objs.half_width)
-    p, t, o, kind = contact_pairs(ego, obj, objs.radius, int(step_offset), EGO_RADIUS, AMBIGUOUS)
+    offs = np.asarray(offsets, dtype=np.int64)
+    p, t, o, kind, si = contact_pairs(
+        states, coords, cos, sin, obj, objs.radius, offs, bool(ttc), bool(ttc), TTC_SPEED, EGO_RADIUS, AMBIGUOUS
+    )
     hit = kind == HIT
     amb = ~hit
     if amb.any():
-        st = t[amb] + step_offset
-        quads = coords[p[amb], t[amb], :4]
-        if shifted:
-            shift = np.stack([dxy[0][p[amb], t[amb]] * dt, dxy[1][p[amb], t[amb]] * dt], axis=-1)
+        pa, ta = p[amb], t[amb]
+        st = ta + offs[si[amb]]
+        quads = coords[pa, ta, :4]
+        if ttc:
+            speed = np.hypot(states[pa, ta, 3], states[pa, ta, 4])
+            dt = offs[si[amb]].astype(np.float64) * 0.1
+            shift = np.stack([(cos[pa, ta] * speed) * dt, (sin[pa, ta] * speed) * dt], axis=-1)
             quads = quads + shift[:, None, :]
         hit[amb] = shapely.intersects(_ring(quads), shapely.polygons(objs.corners[o[amb], st]))
-    p, t, o = p[hit], t[hit], o[hit]
-    if len(p):  # (p, o, t) order: keep the first t of each (p, o)
-        key = o.astype(np.int64) * P + p
+    p, t, o, si = p[hit], t[hit], o[hit], si[hit]
+    if len(p):  # (p, offset, o, t) order: keep the first t of each (p, offset, o)
+        key = (p.astype(np.int64) * len(offs) + si) * len(objs.tokens) + o
         keep = np.ones(len(key), dtype=bool)
         keep[1:] = key[1:] != key[:-1]
-        p, t, o = p[keep], t[keep], o[keep]
-    return p, t, o
+        p, t, o, si = p[keep], t[keep], o[keep], si[keep]
+    return p, t, o, si
 
 
 def _relative_angle(rear: np.ndarray, centroid: np.ndarray) -> np.ndarray:
@@ -216,7 +207,7 @@ def no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend=
         return nc
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
     if backend == "numba":
-        c, t, o = compiled_contacts(ctx, coords, cos, sin, 0)
+        c, t, o, _ = compiled_contacts(ctx, states, coords, cos, sin)
     else:
         c, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
     c, o, t = _first_events(P, O, c, o, t)
@@ -250,26 +241,24 @@ def time_to_collision(ctx, states, coords, multiple, non_drivable, backend="nump
     ttc = np.ones(P)
     if O == 0:
         return ttc
-    speeds = np.hypot(states[..., 3], states[..., 4])
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
+    n_off = len(TTC_OFFSETS)
     if backend == "numba":
-        dxy = (cos * speeds, sin * speeds)
+        p, t, o, si = compiled_contacts(ctx, states, coords, cos, sin, TTC_OFFSETS, ttc=True)
+        c, o, ordr = _first_events(P, O, p, o, t * n_off + si)
     else:
+        speeds = np.hypot(states[..., 3], states[..., 4])
         dxy = np.stack([cos * speeds, sin * speeds], axis=-1)  # (P, T, 2)
         moving = speeds >= TTC_SPEED
-    n_off = len(TTC_OFFSETS)
-    cs, os_, ords = [], [], []
-    for si, s in enumerate(TTC_OFFSETS):
-        if backend == "numba":
-            p, t, o = compiled_contacts(ctx, coords, cos, sin, s, dxy, speeds)
-        else:
+        cs, os_, ords = [], [], []
+        for si, s in enumerate(TTC_OFFSETS):
             dt = float(s) * 0.1
             shift = dxy * dt
             p, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4] + shift, cos, sin, s, moving, shift, True)
-        cs.append(p)
-        os_.append(o)
-        ords.append(t * n_off + si)
-    c, o, ordr = _first_events(P, O, np.concatenate(cs), np.concatenate(os_), np.concatenate(ords))
+            cs.append(p)
+            os_.append(o)
+            ords.append(t * n_off + si)
+        c, o, ordr = _first_events(P, O, np.concatenate(cs), np.concatenate(os_), np.concatenate(ords))
     if len(c) == 0:
         return ttc
     t = ordr // n_off

@@ -34,15 +34,6 @@ def _obb_margin(tx, ty, ecos, esin, ocos, osin, ohl, ohw):
 
 
 @njit(inline="always")
-def _centre(coords, dxx, dxy, dt, shifted, p, t):
-    """Ego box centre (coords[..., 4, :]), translated by (dxx, dxy) * dt when ``shifted`` (as the numpy path's
-    ``coords[:, :, 4] + dxy * dt``)."""
-    if shifted:
-        return coords[p, t, 4, 0] + dxx[p, t] * dt, coords[p, t, 4, 1] + dxy[p, t] * dt
-    return coords[p, t, 4, 0], coords[p, t, 4, 1]
-
-
-@njit(inline="always")
 def _chunk_boxes(x, y, valid, out):
     """Bounding boxes (xmin, xmax, ymin, ymax) of the valid points (T,) per chunk of CHUNK steps into out[c] and
     of all of them into out[-1]; empty boxes are (inf, -inf, inf, -inf)."""
@@ -69,10 +60,10 @@ def _overlap(a, b, lim):
 
 
 @njit(cache=True, nogil=True)
-def _candidate_pairs(p, ex, ey, eb, ego, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk):
-    """The records of candidate p (centres ex, ey (T,), chunk boxes eb) against every object into bo, bt, bk
-    (capacity O * T); returns their number (see contact_pairs)."""
-    ecos, esin, speed, min_speed, use_mask = ego
+def _candidate_pairs(p, ex, ey, eb, speed, ego, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk):
+    """The records of candidate p (centres ex, ey (T,), chunk boxes eb, speeds (T,)) against every object into
+    bo, bt, bk (capacity O * T); returns their number (see contact_pairs)."""
+    ecos, esin, min_speed, use_mask = ego
     ocen, opres, ocos, osin, ohl, ohw = obj
     T = ex.shape[0]
     nch = eb.shape[0] - 1
@@ -99,7 +90,7 @@ def _candidate_pairs(p, ex, ey, eb, ego, obj, ob, lims, step_offset, ambiguous, 
                 dy = ey[t] - ocen[o, st, 1]
                 if not (dx * dx + dy * dy <= lim2):
                     continue
-                if use_mask and not (speed[p, t] >= min_speed):
+                if use_mask and not (speed[t] >= min_speed):
                     continue
                 tx = (ocen[o, st, 0] - ox0) - (ex[t] - ox0)
                 ty = (ocen[o, st, 1] - oy0) - (ey[t] - oy0)
@@ -119,39 +110,49 @@ def _candidate_pairs(p, ex, ey, eb, ego, obj, ob, lims, step_offset, ambiguous, 
     return n
 
 
-@njit(cache=True, nogil=True)
-def contact_pairs(ego, obj, orad, step_offset, ego_radius, ambiguous):
-    """Broad phase + separating-axis test of :func:`.collisions.box_contacts`, one (candidate, object) at a time.
+@njit(cache=True, nogil=True, boundscheck=False)
+def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_mask, min_speed, ego_radius, ambiguous):
+    """Broad phase + separating-axis test of :func:`.collisions.box_contacts`, one (candidate, object) at a time,
+    for every step offset s of ``offsets`` (NC: [0]; TTC: [0, 3, 6, 9]) in one pass over the candidates.
 
-    ego = (coords, dxx, dxy, dt, shifted, ecos, esin, speed, min_speed, use_mask): coords (P, T, 5, 2) ego
-    boxes (the centre, index 4, is used), translated by (dxx, dxy) * dt when ``shifted`` (TTC projection);
-    ecos, esin (P, T) heading cosines/sines; a pair is eligible when ``speed >= min_speed`` (only when
-    ``use_mask``). obj = (ocen (O, S, 2), opres, ocos, osin (O, S), ohl, ohw (O,)) object tracks; orad (O,).
-    Returns (p, t, o, kind) in (p, o, t) order: every near pair whose margin is within ``ambiguous`` of zero
-    (kind AMBIGUOUS_PAIR, for GEOS) and, per (p, o), the first pair with margin > ambiguous (kind HIT); pairs
-    after that first hit are not needed by the first-contact metrics and are not returned. Nothing of size
-    P x T is allocated (first-touch page faults of fresh buffers cost more than the loops here)."""
-    coords, dxx, dxy, dt, shifted = ego[0], ego[1], ego[2], ego[3], ego[4]
-    rest = (ego[5], ego[6], ego[7], ego[8], ego[9])
+    states (P, T, 11) (speeds hypot(vx, vy)), coords (P, T, 5, 2) ego boxes (the centre, index 4, is used),
+    translated by (cos h * speed) * (s * 0.1) when ``shifted`` (TTC projection, as the numpy path's
+    ``coords[:, :, 4] + dxy * dt``); ecos, esin (P, T) heading cosines/sines; a pair is eligible when
+    ``speed >= min_speed`` (only when ``use_mask``). obj = (ocen (O, S, 2), opres, ocos, osin (O, S), ohl,
+    ohw (O,)) object tracks, compared at step t + s; orad (O,). Returns (p, t, o, kind, offset index) in
+    (p, offset, o, t) order: every near pair whose margin is within ``ambiguous`` of zero (kind
+    AMBIGUOUS_PAIR, for GEOS) and, per (p, offset, o), the first pair with margin > ambiguous (kind HIT);
+    pairs after that first hit are not needed by the first-contact metrics and are not returned. Nothing of
+    size P x T is allocated (first-touch page faults of fresh buffers cost more than the loops here)."""
     ocen, opres = obj[0], obj[1]
     P, T = coords.shape[0], coords.shape[1]
     O = ocen.shape[0]
-    ox0, oy0 = _centre(coords, dxx, dxy, dt, shifted, 0, 0)  # the numpy path's origin: the first ego centre
+    S = offsets.shape[0]
     nch = (T + CHUNK - 1) // CHUNK
-    ob = np.empty((O, nch + 1, 4))
+    ob = np.empty((S, O, nch + 1, 4))
     lims = np.empty(O)
+    origin = np.empty((S, 2))
+    dts = np.empty(S)
+    every = np.ones(T, np.bool_)
+    for si in range(S):
+        so = offsets[si]
+        dts[si] = float(so) * 0.1
+        for o in range(O):
+            _chunk_boxes(ocen[o, so : so + T, 0], ocen[o, so : so + T, 1], opres[o, so : so + T], ob[si, o])
     for o in range(O):
-        _chunk_boxes(
-            ocen[o, step_offset : step_offset + T, 0],
-            ocen[o, step_offset : step_offset + T, 1],
-            opres[o, step_offset : step_offset + T],
-            ob[o],
-        )
         lims[o] = ego_radius + orad[o] + 1e-6
+    speed0 = math.hypot(states[0, 0, 3], states[0, 0, 4])
+    for si in range(S):  # the numpy path's origin: the first (shifted) ego centre
+        if shifted:
+            origin[si, 0] = coords[0, 0, 4, 0] + (ecos[0, 0] * speed0) * dts[si]
+            origin[si, 1] = coords[0, 0, 4, 1] + (esin[0, 0] * speed0) * dts[si]
+        else:
+            origin[si, 0], origin[si, 1] = coords[0, 0, 4, 0], coords[0, 0, 4, 1]
+    ego = (ecos, esin, min_speed, use_mask)
     eb = np.empty((nch + 1, 4))
     ex = np.empty(T)
     ey = np.empty(T)
-    every = np.ones(T, np.bool_)
+    speed = np.empty(T)
     bo = np.empty(O * T, np.int64)
     bt = np.empty(O * T, np.int64)
     bk = np.empty(O * T, np.int8)
@@ -160,24 +161,39 @@ def contact_pairs(ego, obj, orad, step_offset, ego_radius, ambiguous):
     rt = np.empty(cap, np.int64)
     ro = np.empty(cap, np.int64)
     rk = np.empty(cap, np.int8)
+    rs = np.empty(cap, np.int64)
     n = 0
     for p in range(P):
-        for t in range(T):
-            ex[t], ey[t] = _centre(coords, dxx, dxy, dt, shifted, p, t)
-        _chunk_boxes(ex, ey, every, eb)
-        k = _candidate_pairs(p, ex, ey, eb, rest, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk)
-        if k == 0:
-            continue
-        if n + k > cap:  # grow (outside the hot loops)
-            while n + k > cap:
-                cap *= 2
-            rp, rt, ro, rk = _grow(rp, n, cap), _grow(rt, n, cap), _grow(ro, n, cap), _grow(rk, n, cap)
-        rp[n : n + k] = p
-        rt[n : n + k] = bt[:k]
-        ro[n : n + k] = bo[:k]
-        rk[n : n + k] = bk[:k]
-        n += k
-    return rp[:n].copy(), rt[:n].copy(), ro[:n].copy(), rk[:n].copy()
+        if shifted or use_mask:
+            for t in range(T):
+                speed[t] = math.hypot(states[p, t, 3], states[p, t, 4])
+        for si in range(S):
+            dt = dts[si]
+            for t in range(T):
+                if shifted:
+                    ex[t] = coords[p, t, 4, 0] + (ecos[p, t] * speed[t]) * dt
+                    ey[t] = coords[p, t, 4, 1] + (esin[p, t] * speed[t]) * dt
+                else:
+                    ex[t], ey[t] = coords[p, t, 4, 0], coords[p, t, 4, 1]
+            _chunk_boxes(ex, ey, every, eb)
+            ox0, oy0 = origin[si, 0], origin[si, 1]
+            k = _candidate_pairs(
+                p, ex, ey, eb, speed, ego, obj, ob[si], lims, offsets[si], ambiguous, ox0, oy0, bo, bt, bk
+            )
+            if k == 0:
+                continue
+            if n + k > cap:  # grow (outside the hot loops)
+                while n + k > cap:
+                    cap *= 2
+                rp, rt, ro = _grow(rp, n, cap), _grow(rt, n, cap), _grow(ro, n, cap)
+                rk, rs = _grow(rk, n, cap), _grow(rs, n, cap)
+            rp[n : n + k] = p
+            rt[n : n + k] = bt[:k]
+            ro[n : n + k] = bo[:k]
+            rk[n : n + k] = bk[:k]
+            rs[n : n + k] = si
+            n += k
+    return rp[:n].copy(), rt[:n].copy(), ro[:n].copy(), rk[:n].copy(), rs[:n].copy()
 
 
 @njit(inline="always")

@@ -187,7 +187,7 @@ def test_touching_boxes_go_to_geos_in_both_backends():
     coords = ego_coords(states)
     cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
     a = collisions.box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
-    b = collisions.compiled_contacts(ctx, coords, cos, sin, 0)
+    b = collisions.compiled_contacts(ctx, states, coords, cos, sin)[:3]
     order = lambda r: np.lexsort((r[1], r[2], r[0]))  # the backends list the contacts in different orders
     a = [x[order(a)] for x in a]
     b = [x[order(b)] for x in b]
