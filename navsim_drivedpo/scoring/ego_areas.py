@@ -52,7 +52,7 @@ def ego_areas(
     if backend == "numba" and not direct and len(ctx.polygons):
         from .kernels import area_flags_exact
 
-        raster = ctx.map_raster()
+        raster = ctx.map_raster(backend)
         return area_flags_exact(np.ascontiguousarray(coords), *raster.compiled_inputs(), drivable, lanes, route)
     if direct:
         member = direct_membership(ctx.polygons, pts[:, 0], pts[:, 1])

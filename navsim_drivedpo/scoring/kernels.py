@@ -322,6 +322,27 @@ def contains_points(q, x, y, geom):
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
+def raster_fill(inside, bi, pi, interior, gx, gy, fx, fy, coarse, ncy, geom):
+    """Step 2 of :class:`.polygon_raster.MapRaster` (INSIDE bits) for the (coarse cell bi, polygon pi) pairs
+    that intersect: the whole coarse block where the polygon contains it properly, else the fine cells whose
+    centre (gx[b] + fx, gy[b] + fy, the numpy path's values) the polygon contains (:func:`_contains`)."""
+    bounds, band, band_ptr, band_seg, vx, vy = geom
+    for n in range(bi.shape[0]):
+        b, q = bi[n], pi[n]
+        w = q // 64
+        val = np.uint64(1) << np.uint64(q % 64)
+        i0, j0 = (b // ncy) * coarse, (b % ncy) * coarse
+        if interior[n]:
+            for i in range(coarse):
+                for j in range(coarse):
+                    inside[i0 + i, j0 + j, w] |= val
+            continue
+        for f in range(fx.shape[0]):
+            if _contains(gx[b] + fx[f], gy[b] + fy[f], q, bounds, band, band_ptr, band_seg, vx, vy):
+                inside[i0 + f // coarse, j0 + f % coarse, w] |= val
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
 def membership_exact(xy, grid, inside, ex_ptr, ex_poly, geom):
     """(M, 2) points -> (M, W) membership bits of :meth:`.polygon_raster.MapRaster.membership`: the raster
     cell's INSIDE bits, the cell's EXACT polygons decided by :func:`_contains` (GEOS's answer); a point outside

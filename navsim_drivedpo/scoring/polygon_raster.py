@@ -27,7 +27,9 @@ class MapRaster:
 
     EPS = 1e-6
 
-    def __init__(self, polygons: np.ndarray, region, cell: float = 0.25, coarse: int = 16):
+    def __init__(self, polygons: np.ndarray, region, cell: float = 0.25, coarse: int = 16, backend: str = "numpy"):
+        """``backend`` "numba": the fine-cell classification of step 2 runs compiled (GEOS's point-in-polygon,
+        :func:`.kernels.raster_fill`), the same bits."""
         self.polygons = polygons
         self.P = len(polygons)
         self.W = max(1, (self.P + 63) // 64)
@@ -72,6 +74,12 @@ class MapRaster:
         fi, fj = np.meshgrid(np.arange(coarse), np.arange(coarse), indexing="ij")
         fi, fj = fi.ravel(), fj.ravel()
         inside = self.inside.reshape(self.nx, self.ny, self.W)
+        if backend == "numba":
+            from .kernels import raster_fill
+
+            geom = self._geom = polygon_segment_bands(polygons)
+            raster_fill(inside, bi.astype(np.int64), pi.astype(np.int64), interior, gx, gy, fx, fy, coarse, ncy, geom)
+            return
         for b, p, full in zip(bi, pi, interior):
             w, bit = divmod(int(p), 64)
             val = np.uint64(1) << np.uint64(bit)
@@ -184,7 +192,9 @@ class MapRaster:
         got = getattr(self, "_compiled", None)
         if got is None:
             grid = (float(self.x0), float(self.y0), float(self.cell), int(self.nx), int(self.ny))
-            got = self._compiled = (grid, self.inside, self.ex_ptr, self.ex_poly, polygon_segment_bands(self.polygons))
+            geom = getattr(self, "_geom", None)
+            geom = polygon_segment_bands(self.polygons) if geom is None else geom
+            got = self._compiled = (grid, self.inside, self.ex_ptr, self.ex_poly, geom)
         return got
 
     def _membership_compiled(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

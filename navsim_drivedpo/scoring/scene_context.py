@@ -74,15 +74,16 @@ class ScoringContext:
             self._centerline_xy = xy
         return xy
 
-    def map_raster(self):
-        """MapRaster over ego centre +- RASTER_HALF_SIZE m (built on first use, cached). Points outside
-        it (candidates that go further) are tested directly, so the raster only affects speed."""
+    def map_raster(self, backend: str = "numpy"):
+        """MapRaster over ego centre +- RASTER_HALF_SIZE m (built on first use, cached; ``backend`` "numba"
+        builds it with the compiled point-in-polygon, the same raster). Points outside it (candidates that go
+        further) are tested directly, so the raster only affects speed."""
         if self._raster is None:
             from .polygon_raster import MapRaster
 
             cx, cy = self.ego_center
             h = RASTER_HALF_SIZE
-            self._raster = MapRaster(self.polygons, (cx - h, cy - h, cx + h, cy + h))
+            self._raster = MapRaster(self.polygons, (cx - h, cy - h, cx + h, cy + h), backend=backend)
         return self._raster
 
     @staticmethod
