@@ -48,7 +48,7 @@ def _scene(fx):
 
 
 def test_fixtures_present():
-    assert len(EDGE) >= 21
+    assert len(EDGE) >= 22
 
 
 @pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
@@ -98,6 +98,8 @@ def test_fixtures_exercise_the_v2_metrics():
                 assert (f[k] == 1).all()
                 reset.add(k)
     assert reset >= {"nc", "ttc", "dac", "ddc", "tlc", "lk"}
+    irr = fx["v2_irregular_times_offroute_red"]
+    assert (irr["tlc"] == 0).any() and (irr["hc"] == 0).any() and (irr["ec"] == 1).any()
     syn = fx["v2_synthetic_no_filter"]
     assert (syn["nc"] == syn["u_nc"]).all() and (syn["nc"] < 1).any()
 

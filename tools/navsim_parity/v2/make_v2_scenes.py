@@ -18,6 +18,9 @@ states shifted by 5 steps with a constant-velocity lead-in), and these scenes ex
 * v2_human_oncoming: the human swerves left (candidates_small row 38): human DAC, DDC, LK 0, reset to 1.
 * v2_synthetic_no_filter: v2_human_collides as a synthetic frame: no human filter.
 * v2_no_history_no_previous: no history (HC = 1), no previous frame (EC left out of the score).
+* v2_irregular_times_offroute_red: history at log-like times (-1.49987, -1.00004, -0.49991 s: NAVSIM's 0.1 s
+  resampling then yields 14 states), previous frame 0.48 s back (overlap 5 steps), the route lane on the
+  left red from step 10 and a red light on an off-route lane (ignored).
 
     python tools/navsim_parity/v2/make_v2_scenes.py --v1 tests/fixtures/scenes_json \
         --out tests/fixtures/navsim_v2/scenes
@@ -218,6 +221,23 @@ def human_scenes(base, candidates):
     return [collide, synthetic, oncoming, bare_s]
 
 
+def irregular_scene(base):
+    d = copy.deepcopy(base["straight_3lane_lead"])
+    d["name"] = "v2_irregular_times_offroute_red"
+    d["description"] = "log-like history times, previous frame 0.48 s back, red left route lane, red off-route lane"
+    d["traffic_lights"] = {
+        "interval_s": 0.1,
+        "red_lane_connector_ids": [(["lane_a_left"] if t >= 10 else []) + ["lane_far"] for t in range(51)],
+    }
+    out = add_block(d)
+    hist = smooth_history(d, dv=(-0.3, 0.2, -0.1), da=(1.2, -0.8, 0.9), dh=(0.004, -0.003, 0.002))
+    for row, dt in zip(hist, (-1499870, -1000040, -499910, 0)):
+        row[0] = int(d["ego"]["time_us"]) + dt
+    out["navsim_v2"]["ego_history"]["states"] = hist
+    out["navsim_v2"]["previous_frame"]["time_us"] = int(d["ego"]["time_us"]) - 480000
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--v1", default=os.path.join(ROOT, "tests", "fixtures", "scenes_json"))
@@ -231,6 +251,7 @@ def main() -> None:
     scenes += (
         red_light_scenes(base, cands) + lane_keeping_scenes(base) + [history_scene(base)] + human_scenes(base, cands)
     )
+    scenes.append(irregular_scene(base))
     for d in scenes:
         _write(os.path.join(a.out, d["name"] + ".json"), d)
         print(d["name"])
