@@ -142,38 +142,25 @@ def comfort(states: np.ndarray) -> np.ndarray:
     return np.all(comfort_checks(states), axis=-1).astype(np.float64)
 
 
-def _nonzero_rows(F: np.ndarray) -> np.ndarray:
-    """(2, m) the first and one past the last nonzero row of every column of F (0, 0 for a zero column)."""
-    nz = F != 0.0
-    any_ = nz.any(axis=0)
-    k0 = np.where(any_, nz.argmax(axis=0), 0)
-    k1 = np.where(any_, F.shape[0] - nz[::-1].argmax(axis=0), 0)
-    return np.stack([k0, k1]).astype(np.int64)
-
-
-@lru_cache(maxsize=8)
-def _compiled_inputs(n_time: int):
-    t = np.arange(0, n_time).astype(np.float64) * 0.1
-    dx = float(np.diff(t).mean()) if n_time > 1 else 0.1
-    mats = (
-        _filter_matrix(n_time, n_time, 2, 0, 1.0),
-        _filter_matrix(n_time, 8, 2, 0, 1.0),
-        _filter_matrix(n_time, n_time, 2, 1, dx),
-        _filter_matrix(n_time, 5, 3, 2, dx),
-        _filter_matrix(n_time, 5, 2, 1, dx),
-    )
-    rows = np.stack([_nonzero_rows(F.T) for F in mats])  # per row k: its nonzero columns
-    bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
-    return tuple(np.ascontiguousarray(F) for F in mats), rows, bounds
-
-
 def comfort_compiled(states: np.ndarray) -> np.ndarray:
-    """:func:`comfort` in one compiled pass per candidate (:func:`.kernels.comfort_flags`): the same filter
-    matrices, rounding and strict bounds, the filter products as FMA chains (bit-identical to numpy's matmul on
-    full chunks here; elsewhere within an ulp before the 8-decimal rounding)."""
-    from .kernels import comfort_flags
+    """:func:`comfort` with the element-wise work compiled (:mod:`.kernels`: rounding, heading unwrap, strict
+    bounds, no boolean temporaries); the filter products are the numpy path's own matmuls, so every value is
+    the same. The lateral acceleration check is skipped where ay is 0 everywhere (the simulation's: zeros
+    filter to zeros), and hypot(ax, 0) is |ax| exactly."""
+    from .kernels import comfort_bounds, phase_unwrap, round8_
 
-    if states.shape[1] < 5:
-        return comfort(states)
-    mats, rows, bounds = _compiled_inputs(int(states.shape[1]))
-    return comfort_flags(np.ascontiguousarray(states, dtype=np.float64), mats, rows, bounds)
+    n_time = states.shape[1]
+    t = np.arange(0, n_time).astype(np.float64) * 0.1
+    dx = np.diff(t).mean()
+    ax, ay = states[..., 5], states[..., 6]
+    has_lat = bool(ay.any())
+    lon = _sg(ax, n_time, 2)
+    lat = _sg(ay, n_time, 2) if has_lat else lon
+    mag = np.hypot(ax, ay) if has_lat else np.abs(ax)
+    mag_jerk = _sg(round8_(_sg(mag, 8, 2)), n_time, 2, 1, dx)
+    lon_jerk = _sg(round8_(_sg(ax, 8, 2)), n_time, 2, 1, dx)
+    uh = phase_unwrap(np.ascontiguousarray(states))
+    yaw_acc = _sg(uh, 5, 3, 2, dx)
+    yaw_rate = _sg(uh, 5, 2, 1, dx)
+    bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
+    return comfort_bounds(lon, lat, mag_jerk, lon_jerk, yaw_acc, yaw_rate, bounds, has_lat)

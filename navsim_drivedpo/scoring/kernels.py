@@ -15,7 +15,6 @@ import numpy as np
 from numba import njit
 
 from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
-from ..simulation.kernels import _fma
 
 HIT, AMBIGUOUS_PAIR = 1, 2  # kinds of the contact records of :func:`contact_pairs`
 CHUNK = 8  # steps per bounding box of the broad phase
@@ -571,99 +570,68 @@ def oncoming_progress_max(coords, oncoming, horizon):
     return out
 
 
-# --- comfort (:func:`.comfort.comfort`): the six Savitzky-Golay checks per candidate. Each filter product is
-# accumulated with one fused multiply-add per term in ascending k, which is what numpy's matmul (OpenBLAS's
-# dgemm kernels) returns for (8192, 41) @ (41, 41) on this machine (bit-identical, tests/scoring); terms
-# whose weight is zero are skipped (an FMA with a zero weight returns its accumulator, up to the sign of a
-# zero). numpy's round(x, 8) is x * 1e8, rint, / 1e8.
+# --- comfort (:func:`.comfort.comfort`): the filter products stay numpy's matmul (BLAS, the same calls as the
+# numpy path); the compiled parts are numpy's round(x, 8) (x * 1e8, rint, / 1e8), the heading unwrap and the
+# strict bounds, without the temporaries.
 @njit(inline="always")
 def _round8(v):
     return np.rint(v * 1e8) / 1e8
 
 
-@njit(inline="always")
-def _filter_into(x, F, j0, j1, out):
-    """out[j] = sum_k x[k] F[k, j]: row k adds to its nonzero columns j0[k]..j1[k] - 1, so every out[j] is an
-    FMA chain in ascending k (the inner loop runs over independent accumulators: it vectorizes)."""
-    for j in range(out.shape[0]):
-        out[j] = 0.0
-    for k in range(x.shape[0]):
-        xk = x[k]
-        for j in range(j0[k], j1[k]):
-            out[j] = _fma(xk, F[k, j], out[j])
+@njit(cache=True, nogil=True, boundscheck=False)
+def round8_(a):
+    """In place: a = np.round(a, 8) for a 2-D array."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            a[i, j] = _round8(a[i, j])
+    return a
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def phase_unwrap(states):
+    """:func:`.comfort._phase_unwrap` of the headings states[..., 2]: adj = cumsum(rint(diff(h) / 2 pi)),
+    h - 2 pi adj (the cumulative sum accumulated in order, as numpy's)."""
+    P, T = states.shape[0], states.shape[1]
+    two_pi = 2.0 * np.pi
+    out = np.empty((P, T))
+    for p in range(P):
+        adj = 0.0
+        out[p, 0] = states[p, 0, 2] - two_pi * 0.0
+        for t in range(1, T):
+            r = np.rint((states[p, t, 2] - states[p, t - 1, 2]) / two_pi)
+            adj = adj + r if t > 1 else r
+            out[p, t] = states[p, t, 2] - two_pi * adj
+    return out
 
 
 @njit(inline="always")
-def _all_within(v, lo, hi):
-    for j in range(v.shape[0]):
-        if not (v[j] > lo and v[j] < hi):
+def _rounded_within(a, p, lo, hi):
+    for j in range(a.shape[1]):
+        v = _round8(a[p, j])
+        if not (v > lo and v < hi):
             return False
     return True
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
-def comfort_flags(states, mats, rows, bounds):
-    """(P, T, 11) states -> (P,) 1.0 where all six comfort checks pass, else 0.0. mats: the filter matrices
-    (acceleration window T, acceleration window 8, jerk window T deriv 1, yaw window 5 deriv 2 and deriv 1),
-    rows (5, 2, T): their nonzero column range per row; bounds: lon lo, lon hi, lat, jerk, lon jerk, yaw acc,
-    yaw rate."""
-    f_acc, f_smooth, f_jerk, f_yacc, f_yrate = mats
-    P, T = states.shape[0], states.shape[1]
+def comfort_bounds(lon, lat, mag_jerk, lon_jerk, yaw_acc, yaw_rate, bounds, has_lat):
+    """(P,) 1.0 where all six rounded filtered series lie strictly inside their bounds (lon lo, lon hi, lat,
+    jerk, lon jerk, yaw acc, yaw rate), else 0.0; ``lat`` is only read when ``has_lat`` (a zero lateral
+    acceleration filters to zeros, inside its bounds)."""
+    P = lon.shape[0]
     out = np.zeros(P)
-    ax = np.empty(T)
-    ay = np.empty(T)
-    mag = np.empty(T)
-    uh = np.empty(T)
-    v = np.empty(T)
-    w = np.empty(T)
-    two_pi = 2.0 * np.pi
     for p in range(P):
-        lateral = False
-        for t in range(T):
-            ax[t] = states[p, t, 5]
-            ay[t] = states[p, t, 6]
-            mag[t] = math.hypot(ax[t], ay[t])
-            lateral = lateral or ay[t] != 0.0
-        _filter_into(ax, f_acc, rows[0, 0], rows[0, 1], v)
-        for t in range(T):
-            v[t] = _round8(v[t])
-        if not _all_within(v, bounds[0], bounds[1]):
+        if not _rounded_within(lon, p, bounds[0], bounds[1]):
             continue
-        if lateral:  # (the simulation's ay is 0: its filtered values are zeros, inside the bounds)
-            _filter_into(ay, f_acc, rows[0, 0], rows[0, 1], v)
-            for t in range(T):
-                v[t] = _round8(v[t])
-            if not _all_within(v, -bounds[2], bounds[2]):
-                continue
-        ok = True
-        for a, lim in ((mag, bounds[3]), (ax, bounds[4])):
-            _filter_into(a, f_smooth, rows[1, 0], rows[1, 1], w)
-            for t in range(T):
-                w[t] = _round8(w[t])
-            _filter_into(w, f_jerk, rows[2, 0], rows[2, 1], v)
-            for t in range(T):
-                v[t] = _round8(v[t])
-            if not _all_within(v, -lim, lim):
-                ok = False
-                break
-        if not ok:
+        if has_lat and not _rounded_within(lat, p, -bounds[2], bounds[2]):
             continue
-        # _phase_unwrap: adj = cumsum(rint(diff(h) / 2 pi)), uh = h - 2 pi adj
-        adj = 0.0
-        uh[0] = states[p, 0, 2] - two_pi * 0.0
-        for t in range(1, T):
-            r = np.rint((states[p, t, 2] - states[p, t - 1, 2]) / two_pi)
-            adj = adj + r if t > 1 else r
-            uh[t] = states[p, t, 2] - two_pi * adj
-        _filter_into(uh, f_yacc, rows[3, 0], rows[3, 1], v)
-        for t in range(T):
-            v[t] = _round8(v[t])
-        if not _all_within(v, -bounds[5], bounds[5]):
+        if not _rounded_within(mag_jerk, p, -bounds[3], bounds[3]):
             continue
-        _filter_into(uh, f_yrate, rows[4, 0], rows[4, 1], v)
-        for t in range(T):
-            v[t] = _round8(v[t])
-        if not _all_within(v, -bounds[6], bounds[6]):
+        if not _rounded_within(lon_jerk, p, -bounds[4], bounds[4]):
+            continue
+        if not _rounded_within(yaw_acc, p, -bounds[5], bounds[5]):
+            continue
+        if not _rounded_within(yaw_rate, p, -bounds[6], bounds[6]):
             continue
         out[p] = 1.0
     return out
