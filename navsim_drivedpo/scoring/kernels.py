@@ -353,10 +353,16 @@ def membership_exact(xy, grid, inside, ex_ptr, ex_poly, geom):
     W = inside.shape[1]
     n_poly = bounds.shape[0]
     out = np.empty((M, W), np.uint64)
+    inv = 1.0 / cell
+    pow2 = math.frexp(cell)[0] == 0.5  # then / cell is * (1 / cell) exactly (the default 0.25 m)
     for i in range(M):
         x, y = xy[i, 0], xy[i, 1]
-        ix = np.int64(np.floor((x - x0) / cell))
-        iy = np.int64(np.floor((y - y0) / cell))
+        if pow2:
+            ix = np.int64(np.floor((x - x0) * inv))
+            iy = np.int64(np.floor((y - y0) * inv))
+        else:
+            ix = np.int64(np.floor((x - x0) / cell))
+            iy = np.int64(np.floor((y - y0) / cell))
         if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
             for w in range(W):
                 out[i, w] = 0
