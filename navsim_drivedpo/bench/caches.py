@@ -57,18 +57,22 @@ def bench_build(
         "scenes_per_s": r.num_scenes / r.seconds if r.seconds else None,
         "scorer_version": r.scorer_version,
         "failed": len(r.failed),
+        "cpu_seconds": r.cpu_seconds,
     }
+    cpu = f", cpu {r.cpu_seconds:.2f} s ({r.cpu_seconds / r.num_scenes:.3f} s/scene)" if r.cpu_seconds else ""
     print(
         f"cache build bench: {r.num_scenes} scenes x {r.num_anchors} anchors, {workers} worker(s), scorer "
         f"{r.scorer_version}: "
-        f"{r.seconds:.2f} s, {out['anchor_scenes_per_s']:,.0f} anchor-scenes/s ({out['scenes_per_s']:.1f} scenes/s)"
-        + (f", {len(r.failed)} failed" if r.failed else "")
+        f"{r.seconds:.2f} s wall{cpu}, {out['anchor_scenes_per_s']:,.0f} anchor-scenes/s "
+        f"({out['scenes_per_s']:.1f} scenes/s)" + (f", {len(r.failed)} failed" if r.failed else "")
     )
     return out
 
 
 def bench_cache(anchors: Any = None, scenes: int = 12, workers=(1, 2), seed: int = 11) -> list:
-    """``drivedpo bench cache``: a fresh synthetic suite of ``scenes`` scenes, one cache build per worker count.
+    """``drivedpo bench cache``: a fresh synthetic suite of ``scenes`` scenes, one cache build per worker count,
+    each with its wall and CPU seconds (the scoring processes': :attr:`..caches.builder.BuildReport.cpu_seconds`),
+    then the wall speedup and parallel efficiency (speedup / worker ratio) of each against the first.
     ``anchors`` (path / array) defaults to the package's default vocabulary. Returns the figures of each build."""
     from ..anchors.vocabulary import resolve_vocabulary_path
     from ..synthetic.generator import generate_suite
@@ -77,4 +81,16 @@ def bench_cache(anchors: Any = None, scenes: int = 12, workers=(1, 2), seed: int
         anchors = resolve_vocabulary_path(anchors)
     with tempfile.TemporaryDirectory(prefix="drivedpo-cache-bench-scenes-") as d:
         generate_suite(d, scenes, seed=seed, progress=False)
-        return [bench_build(d, anchors, workers=w) for w in workers]
+        print(f"cache build bench: load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (shared: noisy)")
+        rows = [bench_build(d, anchors, workers=w) for w in workers]
+    base = rows[0]
+    for r in rows[1:]:
+        speedup = base["seconds"] / r["seconds"]
+        cpu = ""
+        if base["cpu_seconds"] and r["cpu_seconds"]:
+            cpu = f"; cpu {r['cpu_seconds'] / base['cpu_seconds']:.2f}x the {base['workers']}-worker build's"
+        print(
+            f"  {r['workers']} vs {base['workers']} worker(s): wall speedup {speedup:.2f}x, parallel efficiency "
+            f"{speedup * base['workers'] / r['workers']:.0%}{cpu}; load average now {os.getloadavg()[0]:.2f}"
+        )
+    return rows

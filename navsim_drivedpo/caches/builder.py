@@ -336,9 +336,10 @@ def _worker_init(source_spec, scorer_spec, poses, interval_s, owner_pid=None) ->
     _WORKER_CTX = _Context(source_spec, scorer_spec, poses, interval_s)
 
 
-def _worker_task(token: str, locator: Any) -> SceneResult:
+def _worker_task(token: str, locator: Any) -> Tuple[SceneResult, Tuple[int, float]]:
+    """The scene's result and (this worker's pid, its CPU seconds so far, start-up included)."""
     assert _WORKER_CTX is not None
-    return _WORKER_CTX.run(token, locator)
+    return _WORKER_CTX.run(token, locator), (os.getpid(), time.process_time())
 
 
 _RAY_CTX: Dict[Any, _Context] = {}
@@ -573,14 +574,37 @@ def _default_start_method() -> str:
     return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
 
 
+#: forkserver preload for our scorer: the server imports it once (scorer, numba kernels loaded by a warm-up)
+#: and every worker is forked with them in memory (see :mod:`..scoring.preload`)
+SCORER_PRELOAD = "navsim_drivedpo.scoring.preload"
+
+
+def _preloads_scorer(scorer_spec: Any) -> bool:
+    return scorer_spec is None or (isinstance(scorer_spec, str) and scorer_spec.startswith("navsim_drivedpo.scoring"))
+
+
 def _run_pool(
-    workers: int, start_method: Optional[str], init_args: Tuple, tasks: Sequence[Tuple[str, Any]]
+    workers: int,
+    start_method: Optional[str],
+    init_args: Tuple,
+    tasks: Sequence[Tuple[str, Any]],
+    cpu: Optional[Dict[int, float]] = None,
 ) -> Iterator[SceneResult]:
+    """Results of ``tasks`` from ``workers`` processes (at most 4 tasks in flight per worker: each task is a
+    (token, locator) pair, the anchors travel once per worker in the initializer). ``cpu``: filled with each
+    worker's CPU seconds (pid -> seconds, start-up included). With the forkserver start method and our
+    scorer, the server preloads :data:`SCORER_PRELOAD` so that no worker pays the imports and the kernel
+    loading itself."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ctx = mp.get_context(start_method or _default_start_method())
+    method = start_method or _default_start_method()
+    ctx = mp.get_context(method)
+    if method == "forkserver" and _preloads_scorer(init_args[1]):
+        # takes effect when this process starts its forkserver (the first pool); '__main__' is the default
+        ctx.set_forkserver_preload(["__main__", SCORER_PRELOAD])
+    cpu = {} if cpu is None else cpu
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=init_args)
     window = 4 * workers
     it = iter(tasks)
@@ -593,7 +617,8 @@ def _run_pool(
         while inflight:
             done, inflight = wait(inflight, return_when=FIRST_COMPLETED)
             for f in done:
-                res = f.result()
+                res, (pid, seconds) = f.result()
+                cpu[pid] = max(cpu.get(pid, 0.0), seconds)
                 nxt = next(it, None)
                 if nxt is not None:
                     inflight.add(ex.submit(_worker_task, *nxt))
@@ -668,6 +693,9 @@ class BuildReport:
     scenes_scored: int = 0
     seconds: float = 0.0
     failed: Dict[str, str] = field(default_factory=dict)
+    #: CPU seconds of the scoring processes: this process with one worker, the sum over the workers (start-up
+    #: included) with ``workers`` > 1; None on Ray (not measured)
+    cpu_seconds: Optional[float] = None
 
     @property
     def anchor_scenes_per_s(self) -> float:
@@ -784,6 +812,8 @@ def _build_into(
     tasks = [(t, source.tasks[t]) for sid in pending for t in plan[sid]]
     shard_of = {t: sid for sid in pending for t in plan[sid]}
     buffers: Dict[int, Dict[str, Tuple[Optional[bytes], Optional[str]]]] = {sid: {} for sid in pending}
+    cpu0 = time.process_time()
+    worker_cpu: Dict[int, float] = {}
     if tasks:
         if ray:
             results = _run_ray(ray_address, workers, source.spec, scorer_spec, a.poses, a.interval_s, tasks)
@@ -792,7 +822,7 @@ def _build_into(
             results = _run_serial(ctx, tasks)
         else:
             init = (source.spec, scorer_spec, a.poses, a.interval_s, os.getpid())
-            results = _run_pool(workers, start_method, init, tasks)
+            results = _run_pool(workers, start_method, init, tasks, worker_cpu)
         from tqdm import tqdm
 
         done_before = len(tokens) - len(tasks)
@@ -826,4 +856,6 @@ def _build_into(
                 close()
     report.failed = writer.failed()
     report.seconds = time.perf_counter() - t0
+    if not ray:
+        report.cpu_seconds = sum(worker_cpu.values()) if workers > 1 else time.process_time() - cpu0
     return report
