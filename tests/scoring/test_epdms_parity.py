@@ -153,3 +153,24 @@ def test_previous_states_argument_overrides_the_block():
     assert np.array_equal(ref.ec, fx["ec"])
     changed = ref.ec == 0.0
     assert changed.any() and (none.score[changed] >= ref.score[changed]).all()
+
+
+SAMPLE = sorted(glob.glob(os.path.join(FIX, "vocab_sample", "*.npz")))
+
+
+@pytest.mark.parametrize("path", SAMPLE, ids=[os.path.basename(p)[:-4] for p in SAMPLE])
+def test_vocabulary_sample_matches_navsim_v2(path, vocab_8192_path, backend):
+    """256 anchors drawn from the public vocabulary (``anchor_rows``), 0.1 s, on every v2 fixture scene."""
+    raw = np.load(path)
+    fx = _decode(raw)
+    with open(vocab_8192_path, "rb") as fh:
+        assert str(fx["vocab_sha256"]) == hashlib.sha256(fh.read()).hexdigest()
+    name, scene = _scene(raw)
+    assert bool(fx["valid"].all())
+    cands = np.load(vocab_8192_path)[fx["anchor_rows"]]
+    res = score_candidates_v2(scene, cands, 0.1, backend=backend)
+    for k in DISCRETE:
+        _equal(getattr(res, k), fx[k], f"{name}: {k}")
+    for k, tol in (("ep", TOL), ("score", TOL), ("progress_raw", PROGRESS_TOL)):
+        d = np.abs(getattr(res, k) - fx[k])
+        assert d.max() <= tol, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"

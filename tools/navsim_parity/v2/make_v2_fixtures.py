@@ -18,7 +18,8 @@ the filter's metric resets), progress_raw (``scorer._progress_raw[1]`` of the re
 ``u_*`` the same metrics with human_penalty_filter off (``--unfiltered``), ``human_*`` the human trajectory's
 own metrics (as pdm_score's filter branch computes them), valid, candidates, interval, scene_sha256,
 candidates_sha256, elapsed_s.
-``--compact``: no candidates array, uint8 codes for the discrete metrics (2x for nc / ddc, 255 invalid).
+``--sample N``: N rows of the candidate file (``anchor_rows``). ``--compact``: no candidates array, uint8 codes
+for the discrete metrics (2x for nc / ddc, 255 invalid).
 """
 
 from __future__ import annotations
@@ -202,6 +203,10 @@ def main() -> None:
     ap.add_argument("--compact", action="store_true")
     ap.add_argument("--vocab-sha256", default="")
     ap.add_argument("--limit", type=int, default=0, help="score only the first N candidates (tests of the tool)")
+    ap.add_argument(
+        "--sample", type=int, default=0, help="score N rows drawn with numpy default_rng(--seed), sorted (anchor_rows)"
+    )
+    ap.add_argument("--seed", type=int, default=20251215)
     a = ap.parse_args()
     nv2.setup_reference_paths(a.navsim, a.nuplan)
     import warnings
@@ -211,6 +216,10 @@ def main() -> None:
     for s in a.scenes:
         paths += sorted(glob.glob(os.path.join(s, "*.json"))) if os.path.isdir(s) else [s]
     cands = np.load(a.candidates).astype(np.float64)
+    rows = None
+    if a.sample:
+        rows = np.sort(np.random.default_rng(a.seed).choice(len(cands), a.sample, replace=False))
+        cands = cands[rows]
     if a.limit:
         cands = cands[: a.limit]
     cand_sha = hashlib.sha256(np.ascontiguousarray(cands).tobytes()).hexdigest()
@@ -226,6 +235,8 @@ def main() -> None:
         res["scene_sha256"] = np.array(nv2.file_sha256(p))
         res["scene_name"] = np.array(name)
         res["candidates_sha256"] = np.array(cand_sha)
+        if rows is not None:
+            res["anchor_rows"] = rows.astype(np.int64)
         if a.compact:
             for k in list(res):
                 base = k[2:] if k.startswith("u_") else k
