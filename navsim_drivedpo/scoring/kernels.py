@@ -52,63 +52,6 @@ def _chunk_boxes(x, y, valid, out):
     out[nch, 0], out[nch, 1], out[nch, 2], out[nch, 3] = w0, w1, w2, w3
 
 
-@njit(inline="always")
-def _overlap(a, b, lim):
-    """Boxes a, b (xmin, xmax, ymin, ymax) closer than lim on both axes."""
-    return (a[0] <= b[1] + lim) and (a[1] >= b[0] - lim) and (a[2] <= b[3] + lim) and (a[3] >= b[2] - lim)
-
-
-@njit(cache=True, nogil=True)
-def _candidate_pairs(p, ex, ey, eb, speed, ego, obj, ob, lims, step_offset, ambiguous, ox0, oy0, bo, bt, bk):
-    """The records of candidate p (centres ex, ey (T,), chunk boxes eb, speeds (T,)) against every object into
-    bo, bt, bk (capacity O * T); returns their number (see contact_pairs)."""
-    ecos, esin, min_speed, use_mask = ego
-    ocen, opres, ocos, osin, ohl, ohw = obj
-    T = ex.shape[0]
-    nch = eb.shape[0] - 1
-    n = 0
-    for o in range(ocen.shape[0]):
-        lim = lims[o]
-        # the numpy path's object-level pruning (whole tracks), then chunk boxes: steps whose pairs are farther
-        # apart than lim on some axis are skipped (d2 > lim2 there; pairs within ulps of lim are 1e-6 m outside
-        # the bounding circles, so never a contact either way)
-        if not _overlap(eb[nch], ob[o, nch], lim):
-            continue
-        lim2 = lim * lim
-        done = False
-        for c in range(nch):
-            if done:
-                break
-            if not _overlap(eb[c], ob[o, c], lim):
-                continue
-            for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
-                st = t + step_offset
-                if not opres[o, st]:
-                    continue
-                dx = ex[t] - ocen[o, st, 0]
-                dy = ey[t] - ocen[o, st, 1]
-                if not (dx * dx + dy * dy <= lim2):
-                    continue
-                if use_mask and not (speed[t] >= min_speed):
-                    continue
-                tx = (ocen[o, st, 0] - ox0) - (ex[t] - ox0)
-                ty = (ocen[o, st, 1] - oy0) - (ey[t] - oy0)
-                m = _obb_margin(tx, ty, ecos[p, t], esin[p, t], ocos[o, st], osin[o, st], ohl[o], ohw[o])
-                if m > ambiguous:
-                    bk[n] = HIT
-                elif abs(m) <= ambiguous:
-                    bk[n] = AMBIGUOUS_PAIR
-                else:
-                    continue
-                bo[n] = o
-                bt[n] = t
-                n += 1
-                if bk[n - 1] == HIT:
-                    done = True
-                    break
-    return n
-
-
 @njit(cache=True, nogil=True, boundscheck=False)
 def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_mask, min_speed, ego_radius, ambiguous):
     """Broad phase + separating-axis test of :func:`.collisions.box_contacts`, one (candidate, object) at a time,
@@ -123,7 +66,7 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     AMBIGUOUS_PAIR, for GEOS) and, per (p, offset, o), the first pair with margin > ambiguous (kind HIT);
     pairs after that first hit are not needed by the first-contact metrics and are not returned. Nothing of
     size P x T is allocated (first-touch page faults of fresh buffers cost more than the loops here)."""
-    ocen, opres = obj[0], obj[1]
+    ocen, opres, ocos, osin, ohl, ohw = obj
     P, T = coords.shape[0], coords.shape[1]
     O = ocen.shape[0]
     S = offsets.shape[0]
@@ -140,14 +83,13 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
             _chunk_boxes(ocen[o, so : so + T, 0], ocen[o, so : so + T, 1], opres[o, so : so + T], ob[si, o])
     for o in range(O):
         lims[o] = ego_radius + orad[o] + 1e-6
-    speed0 = math.hypot(states[0, 0, 3], states[0, 0, 4])
+    speed0 = math.hypot(states[0, 0, 3], states[0, 0, 4]) if P else 0.0
     for si in range(S):  # the numpy path's origin: the first (shifted) ego centre
         if shifted:
             origin[si, 0] = coords[0, 0, 4, 0] + (ecos[0, 0] * speed0) * dts[si]
             origin[si, 1] = coords[0, 0, 4, 1] + (esin[0, 0] * speed0) * dts[si]
         else:
             origin[si, 0], origin[si, 1] = coords[0, 0, 4, 0], coords[0, 0, 4, 1]
-    ego = (ecos, esin, min_speed, use_mask)
     eb = np.empty((nch + 1, 4))
     ex = np.empty(T)
     ey = np.empty(T)
@@ -165,7 +107,8 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     for p in range(P):
         if shifted or use_mask:
             for t in range(T):
-                speed[t] = math.hypot(states[p, t, 3], states[p, t, 4])
+                vx, vy = states[p, t, 3], states[p, t, 4]
+                speed[t] = abs(vx) if vy == 0.0 else math.hypot(vx, vy)  # hypot(x, +-0) = |x| exactly
         for si in range(S):
             dt = dts[si]
             for t in range(T):
@@ -176,9 +119,59 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
                     ex[t], ey[t] = coords[p, t, 4, 0], coords[p, t, 4, 1]
             _chunk_boxes(ex, ey, every, eb)
             ox0, oy0 = origin[si, 0], origin[si, 1]
-            k = _candidate_pairs(
-                p, ex, ey, eb, speed, ego, obj, ob[si], lims, offsets[si], ambiguous, ox0, oy0, bo, bt, bk
-            )
+            step_offset = offsets[si]
+            # the candidate's records against every object (inline: a call per candidate costs reference
+            # counting on every array argument)
+            k = 0
+            for o in range(O):
+                lim = lims[o]
+                # the numpy path's object-level pruning (whole tracks), then chunk boxes: steps whose pairs are
+                # farther apart than lim on some axis are skipped (d2 > lim2 there; pairs within ulps of lim are
+                # 1e-6 m outside the bounding circles, so never a contact either way)
+                if not (
+                    (eb[nch, 0] <= ob[si, o, nch, 1] + lim)
+                    and (eb[nch, 1] >= ob[si, o, nch, 0] - lim)
+                    and (eb[nch, 2] <= ob[si, o, nch, 3] + lim)
+                    and (eb[nch, 3] >= ob[si, o, nch, 2] - lim)
+                ):
+                    continue
+                lim2 = lim * lim
+                done = False
+                for c in range(nch):
+                    if done:
+                        break
+                    if not (
+                        (eb[c, 0] <= ob[si, o, c, 1] + lim)
+                        and (eb[c, 1] >= ob[si, o, c, 0] - lim)
+                        and (eb[c, 2] <= ob[si, o, c, 3] + lim)
+                        and (eb[c, 3] >= ob[si, o, c, 2] - lim)
+                    ):
+                        continue
+                    for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
+                        st = t + step_offset
+                        if not opres[o, st]:
+                            continue
+                        dx = ex[t] - ocen[o, st, 0]
+                        dy = ey[t] - ocen[o, st, 1]
+                        if not (dx * dx + dy * dy <= lim2):
+                            continue
+                        if use_mask and not (speed[t] >= min_speed):
+                            continue
+                        tx = (ocen[o, st, 0] - ox0) - (ex[t] - ox0)
+                        ty = (ocen[o, st, 1] - oy0) - (ey[t] - oy0)
+                        m = _obb_margin(tx, ty, ecos[p, t], esin[p, t], ocos[o, st], osin[o, st], ohl[o], ohw[o])
+                        if m > ambiguous:
+                            bk[k] = HIT
+                        elif abs(m) <= ambiguous:
+                            bk[k] = AMBIGUOUS_PAIR
+                        else:
+                            continue
+                        bo[k] = o
+                        bt[k] = t
+                        k += 1
+                        if bk[k - 1] == HIT:
+                            done = True
+                            break
             if k == 0:
                 continue
             if n + k > cap:  # grow (outside the hot loops)
