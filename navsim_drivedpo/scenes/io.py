@@ -25,6 +25,7 @@ from ..common.bounded_io import check_npy_header, read_regular_file
 from ..common.errors import SceneFormatError
 from .limits import MAX_ACCEL, MAX_COORD, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
 from .metric_scene import MAP_LAYERS, NUM_OBS_STEPS, OBJECT_TYPES, EgoState, MapPolygons, MetricScene, TrackedObjects
+from .v2_block import v2_block_from_json, v2_block_to_json
 
 FORMAT_NAME = "drivedpo-scene"
 FORMAT_VERSION = 1
@@ -85,6 +86,9 @@ def _pack_metric(m: MetricScene, arrays: Dict[str, np.ndarray]) -> Dict[str, Any
         "reference_origin": m.reference_origin,
         "family": m.family,
         "extra": m.extra,
+        # optional NAVSIM v2 block (ego history, human trajectory, previous frame): the JSON form of
+        # scenes/v2_block.py, validated on load by the same parser; absent in every file written before it
+        **({"navsim_v2": v2_block_to_json(m.v2)} if m.v2 is not None else {}),
     }
 
 
@@ -370,6 +374,8 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
     if len(ref) < 41:
         raise SceneFormatError(path, "reference", f"needs >= 41 states (4 s at 10 Hz), has {len(ref)}")
     _need(path, arrays, "human_trajectory", "f", (8, 3))
+    if "navsim_v2" in m:  # raises SceneFormatError naming the file and the navsim_v2.* field
+        v2_block_from_json(m["navsim_v2"], path or "<scene>", current_time_us=m["ego_time_us"])
     s = header.get("scene")
     if s is None:
         return
@@ -439,6 +445,7 @@ def _unpack_metric(h: Dict[str, Any], a: Dict[str, np.ndarray]) -> MetricScene:
         map_radius=float(h["map_radius"]),
         family=h["family"],
         extra=dict(h["extra"]),
+        v2=v2_block_from_json(h["navsim_v2"], current_time_us=int(h["ego_time_us"])) if "navsim_v2" in h else None,
     )
 
 

@@ -17,7 +17,7 @@ import zlib
 import json
 import os
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -27,6 +27,7 @@ from ..scenes.io import SCENE_SUFFIX, SceneRecord, save_scene
 from ..scenes.map_builder import RawMapObject, build_drivable_map
 from ..scenes.metric_scene import NUM_OBS_STEPS, EgoState, MetricScene
 from ..scenes.observation import GlobalBox, interpolate_observation
+from ..scenes.v2_block import V2Block
 from .families import FAMILIES
 from .render import history_sensors
 from .sensors import raycast_lidar
@@ -223,6 +224,7 @@ def world_to_record(
         map_radius=100.0,
         family=world.family,
         extra={"promises": _jsonable(world.promises)},
+        v2=navsim_v2_block(scene, human),
     )
     # the reference is what NAVSIM's metric caching would store: PDM-Closed, seeing the current frame's objects
     from ..planning.pdm_closed import with_pdm_closed_reference
@@ -230,6 +232,25 @@ def world_to_record(
     current = {b.token for b in global_frames[NUM_HISTORY - 1]}
     mask = np.array([t in current for t in metric.objects.tokens], dtype=bool)
     return SceneRecord(with_pdm_closed_reference(metric, current_mask=mask), scene)
+
+
+def navsim_v2_block(scene: Any, human: np.ndarray) -> V2Block:
+    """What NAVSIM v2.2's metric caching adds for the EPDMS (scenes/v2_block.py), as it builds it from a log: the
+    ego history from the scene's history frames (t = -1.5 .. 0 s at 2 Hz: global rear-axle pose, float32 ego-frame
+    velocity / acceleration), for history comfort; the human future (8 poses at 0.5 s, ego frame), scored alone for
+    the human-agent filter (the frame is an original one). No previous frame (EC is left out)."""
+    rows = []
+    for f in scene.frames[: scene.scene_metadata.num_history_frames]:
+        st = f.ego_status
+        rows.append(
+            [
+                float(f.timestamp),
+                *map(float, st.ego_pose),
+                *map(float, st.ego_velocity),
+                *map(float, st.ego_acceleration),
+            ]
+        )
+    return V2Block(ego_history=np.asarray(rows, np.float64), human_trajectory=np.asarray(human, np.float64))
 
 
 def attach_sensors(scene, world: LocalWorld, token: str) -> None:
