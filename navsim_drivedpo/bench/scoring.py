@@ -4,7 +4,8 @@ Both backends run side by side in the same process, scene by scene: the numpy re
 path (numba kernels, when installed), at the vocabulary's size and at twice it (the vocabulary plus its mirror
 image, y -> -y: 16,384 anchors for the public 8192 one). Per scene the time includes building the scene's
 scoring context (map raster), as a cache build pays it. The summary gives the ratio and the navtrain-scale
-projection (:data:`NAVTRAIN_SCENES` scenes) in core-hours, against the targets of issue 14.
+projection (:data:`NAVTRAIN_SCENES` scenes) in core-hours, against the targets of issue 14, and the CPU time of
+every stage per backend (:func:`print_stage_split`).
 
 Inputs are arguments (:func:`run_scoring_bench`; ``drivedpo bench score``): the vocabulary (default: the package's
 default vocabulary), an optional folder of pdm-scene/1 JSON scenes (``make bench`` passes the edge scenes of
@@ -60,6 +61,27 @@ def json_scene_files(scenes_json: Optional[str]) -> List[str]:
     named = [os.path.join(scenes_json, n + ".json") for n in JSON_SCENES]
     named = [p for p in named if os.path.isfile(p)]
     return named or sorted(glob.glob(os.path.join(scenes_json, "*.json")))
+
+
+def print_stage_split(scenes, anchors, interval: float, backends) -> None:
+    """CPU ms per scene of every stage (:func:`..scoring.pdm_scorer.score_candidates` ``stage_times``), mean
+    over the scenes, per backend, in a separate pass (the timing above runs without the stage timer)."""
+    import numpy as np
+
+    from ..scoring import score_candidates
+
+    split = {}
+    for b in backends:
+        times = {}
+        for _, scene, _ in scenes:
+            score_candidates(scene, anchors, interval, backend=b, stage_times=times)
+        split[b] = {k: v / len(scenes) * 1e3 for k, v in times.items()}
+    keys = list(split[backends[-1]])
+    print(f"stage split at {len(anchors)} anchors (cpu ms per scene, mean over {len(scenes)} scenes):")
+    print("  " + f"{'stage':<30}" + "".join(f"{b:>9}" for b in backends))
+    for k in keys:
+        print("  " + f"{k:<30}" + "".join(f"{split[b].get(k, np.nan):9.1f}" for b in backends))
+    print("  " + f"{'total':<30}" + "".join(f"{sum(split[b].values()):9.1f}" for b in backends))
 
 
 def run_scoring_bench(
@@ -141,6 +163,7 @@ def run_scoring_bench(
         if len(backends) == 2:
             line += f", ratio {by['numpy'].mean() / by['numba'].mean():.1f}x"
         print(line)
+    print_stage_split(scenes, anchors, interval, backends)
     by = summary[len(anchors)]
     fast = by[backends[-1]].mean()
     checks = [

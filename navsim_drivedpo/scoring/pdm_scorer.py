@@ -21,7 +21,7 @@ from ..simulation.trajectory_interpolation import candidates_to_global_states
 from .allocator import keep_freed_memory
 from .collisions import no_at_fault_collisions, time_to_collision
 from .comfort import comfort, comfort_compiled
-from .ego_areas import ego_areas
+from .ego_areas import DIRECT_BELOW, ego_areas
 from .ego_geometry import ego_coords
 from .metrics import WEIGHTS, pdms  # noqa: F401  (WEIGHTS re-exported)
 from .scene_context import ScoringContext
@@ -112,30 +112,54 @@ def _progress(ctx: ScoringContext, coords: np.ndarray, backend: str = "numpy") -
     return np.clip(end - start, 0.0, None)
 
 
+class _StageTimer:
+    """CPU seconds per stage into a dict (``stage_times`` of :func:`score_candidates`); a no-op without one."""
+
+    def __init__(self, times: Optional[Dict[str, float]]):
+        self.times = times
+        self.t = time.process_time() if times is not None else 0.0
+
+    def __call__(self, stage: str) -> None:
+        if self.times is not None:
+            now = time.process_time()
+            self.times[stage] = self.times.get(stage, 0.0) + now - self.t
+            self.t = now
+
+
 def score_proposals(
     ctx: ScoringContext,
     global_poses: np.ndarray,
     keep_states: bool = False,
     backend: Optional[str] = None,
     pose_trig=None,
+    stage_times: Optional[Dict[str, float]] = None,
 ) -> ProposalMetrics:
     """Simulate and score proposals given as (P, 41, 3) global reference poses. ``backend``: "numpy" (the
     reference) or "numba" (compiled hot loops, the same results); default from :func:`resolve_backend`.
-    ``pose_trig`` (numba): (sin, cos) of the reference headings when stage A computed them."""
+    ``pose_trig`` (numba): (sin, cos) of the reference headings when stage A computed them; ``stage_times``:
+    a dict that receives the CPU seconds of each stage (added to what it holds)."""
     backend = resolve_backend(backend)
+    tick = _StageTimer(stage_times)
     if backend == "numba":
         states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state, pose_trig)
         trig = (cos, sin)
     else:
         states = simulate(global_poses, ctx.start_state, backend)
         coords, trig = ego_coords(states), None
+    tick("simulation + boxes")
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
+    tick("ego areas")
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig)
+    tick("NC")
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     ddc = _ddc(coords, oncoming, backend)
+    tick("DAC, DDC")
     progress = _progress(ctx, coords, backend)
+    tick("progress")
     ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig)
+    tick("TTC")
     c = comfort_compiled(states) if backend == "numba" else comfort(states)
+    tick("comfort")
     return ProposalMetrics(nc, dac, ddc, ttc, c, progress, states if keep_states else None)
 
 
@@ -184,28 +208,41 @@ def score_candidates(
     return_states: bool = False,
     context: Optional[ScoringContext] = None,
     backend: Optional[str] = None,
+    stage_times: Optional[Dict[str, float]] = None,
 ) -> PDMScores:
     """Score (N, T, 3) ego-frame candidates (x, y, heading of the rear axle, first pose at ``interval_s``).
 
     Returns per-candidate arrays equal to NAVSIM v1.1 ``pdm_score`` of each candidate submitted alone
     (Trajectory with TrajectorySampling(num_poses=T, interval_length=interval_s)). ``backend``: "numpy" or
     "numba" (default: numba when installed; $DRIVEDPO_BACKEND overrides), the same results either way.
+    ``stage_times``: a dict that receives the CPU seconds per stage (``drivedpo bench score`` prints them; the
+    map raster is then built up front as its own stage).
     """
+    tick = _StageTimer(stage_times)
     arr = validate_candidates(candidates, interval_s)
     backend = resolve_backend(backend)
     keep_freed_memory()  # per-chunk arrays reuse freed pages instead of page-faulting (allocator.py)
     t0 = time.perf_counter()
     ctx = context if context is not None else ScoringContext.build(scene)
-    ref = score_proposals(ctx, ctx.reference_poses[None], backend=backend)
+    tick("validation, context")
+    if stage_times is not None and len(arr) * 41 * 5 >= DIRECT_BELOW and len(ctx.polygons):
+        ctx.map_raster(backend)  # built on first use otherwise (inside "ego areas")
+        tick("map raster")
+    ref = score_proposals(ctx, ctx.reference_poses[None], backend=backend, stage_times=stage_times)
+    tick = _StageTimer(stage_times)
     raw_ref, mult_ref = float(ref.progress_raw[0]), float(ref.nc[0] * ref.dac[0])
     parts = []
     for lo in range(0, len(arr), MAX_CHUNK):
         args = (arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us), backend)
         if backend == "numba":
             poses, sin, cos = candidates_to_global_states(*args, return_trig=True)
-            parts.append(score_proposals(ctx, poses, return_states, backend, pose_trig=(sin, cos)))
+            tick("stage A (poses -> 41 states)")
+            parts.append(score_proposals(ctx, poses, return_states, backend, (sin, cos), stage_times))
         else:
-            parts.append(score_proposals(ctx, candidates_to_global_states(*args), return_states, backend))
+            poses = candidates_to_global_states(*args)
+            tick("stage A (poses -> 41 states)")
+            parts.append(score_proposals(ctx, poses, return_states, backend, stage_times=stage_times))
+        tick = _StageTimer(stage_times)
     cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("nc", "dac", "ddc", "ttc", "c", "progress_raw")}
     ep = normalise_progress(cat["progress_raw"], cat["nc"] * cat["dac"], raw_ref, mult_ref)
     score = aggregate(cat["nc"], cat["dac"], ep, cat["ttc"], cat["c"], cat["ddc"])
@@ -218,6 +255,7 @@ def score_candidates(
         "c": float(ref.c[0]),
         "ddc": float(ref.ddc[0]),
     }
+    tick("EP, PDMS, results")
     return PDMScores(
         cat["nc"],
         cat["dac"],
