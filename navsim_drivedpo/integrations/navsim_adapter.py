@@ -25,6 +25,15 @@ Conversion (docs/pdm_closed.md §Adapter):
   (tokens, layers, exterior rings; holes are dropped, parent roadblock ids are not in the cache: '').
 * Not in a metric cache: red lights (empty), the human trajectory (approximated from the reference,
   ``extra["human_from"] = "reference"``), the route roadblocks (empty).
+
+A NAVSIM **v2** metric cache (tags v2.0 … v2.2; recognised by its ``past_human_trajectory``) is converted the
+same way plus what v2's EPDMS reads (docs/metric_sets.md, docs/pdms_v2.md): the observation's 41 occupancy maps
+(0 … 4 s; later steps absent), the red lights of each step from the observation's traffic-light maps (tokens
+``red_light_<lane connector id>`` -> ``red_light_lane_connectors``), and the ``v2`` block
+(:class:`~navsim_drivedpo.scenes.v2_block.V2Block`): the ego history from ``past_human_trajectory`` (rear axles
+inverted through the footprint round trip as for the ego, float32 velocities / accelerations), the human
+trajectory (``human_trajectory.poses``, also the scene's ``human_trajectory``; None for synthetic frames) and
+``scene_type``. A metric cache holds no previous frame: EC is left out.
 """
 
 from __future__ import annotations
@@ -193,7 +202,7 @@ def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Option
         [np.asarray(g.exterior.coords, np.float64)[:-1] for g in geoms],
     )
     centerline = np.array([[p.x, p.y, p.heading] for p in mc.centerline.discrete_path], np.float64)
-    objects = observation_to_objects(mc.observation)
+    objects = None if is_v2_metric_cache(mc) else observation_to_objects(mc.observation)
     path = Path(str(getattr(mc, "file_path", "")))
     parts = path.parts
     token = token or (parts[-2] if len(parts) >= 2 else "metric_cache")
@@ -205,6 +214,18 @@ def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Option
     human = np.stack(
         [c * dx + s * dy, -s * dx + c * dy, wrap_angle(dh)], -1
     )  # np.cos kept (not to_ego_frame's math.cos)
+    red: List[List[str]] = [[] for _ in range(NUM_OBS_STEPS)]
+    extra = {"human_from": "reference", "source": "navsim-metric-cache", "file": str(path)}
+    v2 = None
+    if is_v2_metric_cache(mc):
+        objects = observation_to_objects(mc.observation, num_steps=min(NUM_OBS_STEPS, V2_OBSERVATION_STEPS))
+        objects = _pad_steps(objects, NUM_OBS_STEPS)
+        red = _red_lights_v2(mc.observation, NUM_OBS_STEPS)
+        v2 = _v2_block(mc)
+        if v2.human_trajectory is not None:
+            human = np.array(v2.human_trajectory, np.float64)
+            extra["human_from"] = "human_trajectory"
+        extra["source"] = "navsim-v2-metric-cache"
     return MetricScene(
         token=str(token),
         log_name=str(log_name),
@@ -214,14 +235,81 @@ def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Option
         route_roadblock_ids=[],
         centerline=centerline,
         objects=objects,
-        red_light_lane_connectors=[[] for _ in range(NUM_OBS_STEPS)],
+        red_light_lane_connectors=red,
         reference=ref,
         reference_origin="navsim",
         human_trajectory=human,
         map_radius=100.0,
         family="",
-        extra={"human_from": "reference", "source": "navsim-metric-cache", "file": str(path)},
+        extra=extra,
+        v2=v2,
     )
+
+
+#: occupancy maps of a NAVSIM v2.2 metric cache's observation: 0 … 4 s at 10 Hz
+V2_OBSERVATION_STEPS = 41
+RED_LIGHT_PREFIX = "red_light_"
+
+
+def is_v2_metric_cache(mc: Any) -> bool:
+    """True for a NAVSIM v2 ``MetricCache`` (it has ``past_human_trajectory``; v1.1's has not)."""
+    return hasattr(mc, "past_human_trajectory") and hasattr(mc, "scene_type")
+
+
+def _pad_steps(objects: TrackedObjects, num_steps: int) -> TrackedObjects:
+    """TrackedObjects over ``num_steps`` (steps the observation does not cover: absent, zeros)."""
+    O, T = objects.present.shape
+    if T >= num_steps:
+        return objects
+    present = np.zeros((O, num_steps), bool)
+    poses = np.zeros((O, num_steps, 3))
+    vel = np.zeros((O, num_steps, 2))
+    present[:, :T], poses[:, :T], vel[:, :T] = objects.present, objects.poses, objects.velocities
+    return TrackedObjects(list(objects.tokens), list(objects.types), present, poses, vel, objects.sizes)
+
+
+def _red_lights_v2(observation: Any, num_steps: int) -> List[List[str]]:
+    """Per 10 Hz step, the lane connector ids NAVSIM v2's observation holds as red lights (its traffic-light
+    occupancy maps: on-route connectors only, each 2 Hz status already held for its 0.5 s)."""
+    out: List[List[str]] = [[] for _ in range(num_steps)]
+    maps = getattr(observation, "_occupancy_maps_tl", None) or []
+    for t, entry in enumerate(maps[:num_steps]):
+        tokens = entry[0] if entry is not None else []
+        out[t] = [str(tok)[len(RED_LIGHT_PREFIX) :] for tok in tokens if str(tok).startswith(RED_LIGHT_PREFIX)]
+    return out
+
+
+def _v2_block(mc: Any) -> Any:
+    """The V2Block of a NAVSIM v2 metric cache (see the module docstring)."""
+    from ..scenes.v2_block import V2Block
+
+    rows = []
+    past = mc.past_human_trajectory
+    states = past.get_sampled_trajectory() if past is not None else []
+    if len(states) >= 2:
+        xs = np.array([st.rear_axle.x for st in states], np.float64)
+        ys = np.array([st.rear_axle.y for st in states], np.float64)
+        hs = np.array([st.rear_axle.heading for st in states], np.float64)
+        ix, iy = _inverse_footprint(xs, ys, hs)
+        for k, st in enumerate(states):
+            d = st.dynamic_car_state
+            rows.append(
+                [
+                    float(st.time_point.time_us),
+                    float(ix[k]),
+                    float(iy[k]),
+                    float(hs[k]),
+                    float(d.rear_axle_velocity_2d.x),
+                    float(d.rear_axle_velocity_2d.y),
+                    float(d.rear_axle_acceleration_2d.x),
+                    float(d.rear_axle_acceleration_2d.y),
+                ]
+            )
+    human = getattr(mc, "human_trajectory", None)
+    poses = None if human is None else np.asarray(human.poses, np.float64)
+    synthetic = getattr(getattr(mc, "scene_type", None), "name", "ORIGINAL") == "SYNTHETIC"
+    hist = np.asarray(rows, np.float64).reshape(-1, 8)
+    return V2Block(ego_history=hist, human_trajectory=poses, synthetic=synthetic)
 
 
 def load_metric_cache(path: str, navsim_root: Optional[str] = None, nuplan_root: Optional[str] = None) -> MetricScene:
