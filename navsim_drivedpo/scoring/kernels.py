@@ -93,7 +93,12 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     eb = np.empty((nch + 1, 4))
     ex = np.empty(T)
     ey = np.empty(T)
-    speed = np.empty(T)
+    ux = np.empty(T)
+    uy = np.empty(T)
+    speed = np.zeros(T)
+    smax = np.zeros(nch + 1)
+    pad = np.zeros(nch + 1)
+    have = np.zeros(nch + 1, np.bool_)
     bo = np.empty(O * T, np.int64)
     bt = np.empty(O * T, np.int64)
     bk = np.empty(O * T, np.int8)
@@ -109,15 +114,30 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
             for t in range(T):
                 vx, vy = states[p, t, 3], states[p, t, 4]
                 speed[t] = abs(vx) if vy == 0.0 else math.hypot(vx, vy)  # hypot(x, +-0) = |x| exactly
+        # unshifted centres and their chunk boxes once per candidate; per chunk the largest speed, which bounds
+        # the TTC projection |(cos h * speed) * dt| <= speed * dt: the chunk boxes padded by it (and 1e-6 m for
+        # the rounding of the shifted sums) contain the shifted centres, so pruning with them is conservative,
+        # and a chunk's shifted centres are computed only where an object is near
+        for t in range(T):
+            ux[t], uy[t] = coords[p, t, 4, 0], coords[p, t, 4, 1]
+        _chunk_boxes(ux, uy, every, eb)
+        if shifted:
+            whole = 0.0
+            for c in range(nch):
+                m = 0.0
+                for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
+                    m = max(m, speed[t])
+                smax[c] = m
+                whole = max(whole, m)
+            smax[nch] = whole
         for si in range(S):
             dt = dts[si]
-            for t in range(T):
-                if shifted:
-                    ex[t] = coords[p, t, 4, 0] + (ecos[p, t] * speed[t]) * dt
-                    ey[t] = coords[p, t, 4, 1] + (esin[p, t] * speed[t]) * dt
-                else:
-                    ex[t], ey[t] = coords[p, t, 4, 0], coords[p, t, 4, 1]
-            _chunk_boxes(ex, ey, every, eb)
+            for c in range(nch + 1):
+                pad[c] = (smax[c] * dt * (1.0 + 1e-12) + 1e-6) if shifted else 0.0
+                have[c] = not shifted
+            if not shifted:
+                for t in range(T):
+                    ex[t], ey[t] = ux[t], uy[t]
             ox0, oy0 = origin[si, 0], origin[si, 1]
             step_offset = offsets[si]
             # the candidate's records against every object (inline: a call per candidate costs reference
@@ -128,11 +148,12 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
                 # the numpy path's object-level pruning (whole tracks), then chunk boxes: steps whose pairs are
                 # farther apart than lim on some axis are skipped (d2 > lim2 there; pairs within ulps of lim are
                 # 1e-6 m outside the bounding circles, so never a contact either way)
+                lp = lim + pad[nch]
                 if not (
-                    (eb[nch, 0] <= ob[si, o, nch, 1] + lim)
-                    and (eb[nch, 1] >= ob[si, o, nch, 0] - lim)
-                    and (eb[nch, 2] <= ob[si, o, nch, 3] + lim)
-                    and (eb[nch, 3] >= ob[si, o, nch, 2] - lim)
+                    (eb[nch, 0] <= ob[si, o, nch, 1] + lp)
+                    and (eb[nch, 1] >= ob[si, o, nch, 0] - lp)
+                    and (eb[nch, 2] <= ob[si, o, nch, 3] + lp)
+                    and (eb[nch, 3] >= ob[si, o, nch, 2] - lp)
                 ):
                     continue
                 lim2 = lim * lim
@@ -140,13 +161,19 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
                 for c in range(nch):
                     if done:
                         break
+                    lp = lim + pad[c]
                     if not (
-                        (eb[c, 0] <= ob[si, o, c, 1] + lim)
-                        and (eb[c, 1] >= ob[si, o, c, 0] - lim)
-                        and (eb[c, 2] <= ob[si, o, c, 3] + lim)
-                        and (eb[c, 3] >= ob[si, o, c, 2] - lim)
+                        (eb[c, 0] <= ob[si, o, c, 1] + lp)
+                        and (eb[c, 1] >= ob[si, o, c, 0] - lp)
+                        and (eb[c, 2] <= ob[si, o, c, 3] + lp)
+                        and (eb[c, 3] >= ob[si, o, c, 2] - lp)
                     ):
                         continue
+                    if not have[c]:  # the numpy path's coords[:, :, 4] + dxy * dt for this chunk
+                        for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
+                            ex[t] = ux[t] + (ecos[p, t] * speed[t]) * dt
+                            ey[t] = uy[t] + (esin[p, t] * speed[t]) * dt
+                        have[c] = True
                     for t in range(c * CHUNK, min(T, (c + 1) * CHUNK)):
                         st = t + step_offset
                         if not opres[o, st]:
