@@ -8,7 +8,7 @@ back silently; an installed NAVSIM whose agent / builder modules fail to import 
 from __future__ import annotations
 
 from abc import abstractmethod
-from typing import Dict, List
+from typing import Any, Dict, List
 
 from torch import Tensor, nn
 
@@ -115,6 +115,35 @@ if USING_NAVSIM:  # NAVSIM's dataclasses imported, so NAVSIM is installed: a fai
     except Exception as e:
         if not navsim_not_installed(e):
             raise navsim_import_failed("navsim.agents.abstract_agent", e) from e
+
+
+def init_abstract_agent(agent: Any, trajectory_sampling: Any = None, requires_scene: bool = False) -> None:
+    """Call the ``AbstractAgent`` constructor of whichever NAVSIM is installed.
+
+    NAVSIM v1.1's takes ``requires_scene`` only; NAVSIM v2's (tags v2.0 … v2.2) also requires
+    ``trajectory_sampling`` (kept as ``_trajectory_sampling``, the sampling of the agent's output): it is passed
+    when the installed constructor has that parameter (default: 8 poses at 0.5 s, NAVSIM's; agents set the real
+    one with :func:`set_output_sampling` once they know it)."""
+    import inspect
+
+    base = AbstractAgent.__init__
+    try:
+        params = inspect.signature(base).parameters
+    except (TypeError, ValueError):  # pragma: no cover - C-level __init__
+        params = {}
+    if "trajectory_sampling" in params:
+        if trajectory_sampling is None:
+            from ..common.dataclasses import TrajectorySampling
+
+            trajectory_sampling = TrajectorySampling(num_poses=8, interval_length=0.5)
+        base(agent, trajectory_sampling=trajectory_sampling, requires_scene=requires_scene)
+    else:
+        base(agent, requires_scene=requires_scene)
+
+
+def set_output_sampling(agent: Any, trajectory_sampling: Any) -> None:
+    """Record the agent's output sampling where NAVSIM v2's ``AbstractAgent`` keeps it (harmless for v1.1)."""
+    agent._trajectory_sampling = trajectory_sampling
 
 
 def lightning_callback_base():

@@ -50,7 +50,7 @@ from ..anchors.vocabulary import SAMPLINGS, hash_matches, interval_of, validate_
 from ..common.errors import VocabularyMismatchError
 from ..common.dataclasses import SensorConfig, Trajectory, TrajectorySampling
 from ..model import DriveDPOModelConfig, DriveDPOPolicy
-from ._navsim import AbstractAgent
+from ._navsim import AbstractAgent, init_abstract_agent, set_output_sampling
 from .checkpoint import read_state_dict, save_agent_checkpoint
 from .features import build_feature_builders
 from .inference import policy_outputs
@@ -130,7 +130,7 @@ class DriveDPOAgent(AbstractAgent):
         lr: float = 1e-4,
         weight_decay: float = 0.0,
     ):
-        super().__init__()
+        init_abstract_agent(self)  # NAVSIM v1.1's or v2's AbstractAgent constructor (v2 takes trajectory_sampling)
         self.requires_scene = False
         # 1. settings (grouped, validated), 2. policy over the vocabulary, 3. the objective of `loss`
         self.settings = settings = AgentSettings.from_arguments(
@@ -275,6 +275,7 @@ class DriveDPOAgent(AbstractAgent):
         self.anchor_sampling = TrajectorySampling(num_poses=int(t), interval_length=dt)
         out = self.settings.inputs.trajectory_sampling or self.anchor_sampling
         self.output_sampling = out
+        set_output_sampling(self, out)
         same = int(out.num_poses) == t and abs(float(out.interval_length) - dt) < 1e-9
         if same:
             out_np = vocab.copy()
