@@ -1,0 +1,156 @@
+"""NAVSIM v2.2 EPDMS with REACTIVE IDM traffic (``NavsimIDMTrafficAgents``), per candidate.
+
+What ``pdm_score`` does with the reactive policy (the default of v2.2's two-stage ``run_pdm_score.py``), for
+each candidate on its own (docs/pdms_v2_reactive.md):
+
+1. the candidate and the PDM-Closed reference are simulated (LQR + bicycle, as in the log-replay path);
+2. the IDM traffic (:mod:`navsim_drivedpo.simulation.traffic_idm`) is run against the CANDIDATE's simulated
+   states; its vehicles, the log replay of every other object type and the current frame at step 0 form the
+   observation (nothing is removed for touching the ego at t = 0, unlike the log replay);
+3. the reference and the candidate are scored as a batch of two against that one observation (EP is
+   normalised within the batch);
+4. the human-agent filter (original frames) simulates the human trajectory, runs the IDM traffic again
+   against the HUMAN's states, and scores the human alone in that world.
+
+Helper-16's v2 metric functions (``epdms.proposal_metrics_v2`` and friends) are reused unchanged: each
+candidate gets a ``V2Context`` whose objects are its own reactive observation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from ...scenes.lane_graph import LaneGraph
+from ...scenes.metric_scene import MetricScene
+from ...simulation.backend import resolve_backend
+from ...simulation.pdm_simulator import simulate
+from ...simulation.traffic_idm import IDMConfig, LaneMap, current_vehicles, reactive_objects, simulate_idm
+from ...simulation.trajectory_interpolation import candidates_to_global_states
+from ..pdm_scorer import validate_candidates
+from ..scene_context import ScoringContext
+from .comfort_v2 import two_frame_extended_comfort
+from .epdms import (
+    FILTERED,
+    NUM_STEPS,
+    PER_PROPOSAL,
+    EPDMScores,
+    V2Context,
+    ego_box_at_start,
+    epdms,
+    history_states,
+    multiplier_product,
+    normalise_progress_v2,
+    proposal_metrics_v2,
+    red_light_steps,
+)
+
+
+class ReactiveWorld:
+    """Per-scene data for reactive scoring: the base context (map, reference), the lane map, the vehicles."""
+
+    def __init__(self, scene: MetricScene, lane_graph: LaneGraph, cfg: IDMConfig = IDMConfig()):
+        self.scene = scene
+        self.cfg = cfg
+        self.base = ScoringContext.build(scene)
+        self.lane_map = LaneMap(lane_graph, cfg.heading_estimation_distance)
+        self.vehicles = current_vehicles(scene.objects)
+        self.ego_box = ego_box_at_start(scene)
+        self.red = red_light_steps(scene)
+        self.history = history_states(scene)
+
+    def context_for(self, ego_states: np.ndarray) -> V2Context:
+        """The V2Context whose observation is the IDM world driven against ``ego_states`` (41, 11)."""
+        tokens, poses, sizes, vels = self.vehicles
+        roll = simulate_idm(tokens, poses, sizes, vels, ego_states, self.ego_box, self.lane_map, self.cfg)
+        objects = reactive_objects(self.scene.objects, roll)
+        ctx = ScoringContext.build(dataclasses.replace(self.scene, objects=objects))
+        return V2Context(dataclasses.replace(self.base, objects=ctx.objects), self.red, self.history, [])
+
+
+def score_candidates_v2_reactive(
+    scene: MetricScene,
+    candidates,
+    interval_s: float,
+    lane_graph: LaneGraph,
+    backend: Optional[str] = None,
+    human_filter: bool = True,
+    previous_states: Optional[np.ndarray] = None,
+    previous_time_us: Optional[int] = None,
+    world: Optional[ReactiveWorld] = None,
+    return_states: bool = False,
+) -> EPDMScores:
+    """NAVSIM v2.2 ``pdm_score`` with ``NavsimIDMTrafficAgents`` (+ ``compute_final_scores``) of (N, T, 3)
+    ego-frame candidates, each submitted alone. Same fields and EC handling as ``score_candidates_v2``;
+    ``lane_graph``: the lanes the IDM agents drive on (scenes.lane_graph)."""
+    arr = validate_candidates(candidates, interval_s)
+    backend = resolve_backend(backend)
+    t0 = time.perf_counter()
+    w = world if world is not None else ReactiveWorld(scene, lane_graph)
+    base = w.base
+    rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
+    v2 = scene.v2
+    prev_states, ec_gap = None, None
+    if previous_states is not None:
+        if previous_time_us is None:
+            raise ValueError("previous_states needs previous_time_us")
+        prev_states, prev_us = np.asarray(previous_states, dtype=np.float64), int(previous_time_us)
+        if prev_states.shape != (NUM_STEPS, 11):
+            raise ValueError(f"previous_states: expected shape (41, 11), got {prev_states.shape}")
+    elif v2 is not None and v2.has_previous:
+        prev_states, prev_us = v2.previous_states, int(v2.previous_time_us)
+    if prev_states is not None:
+        ec_gap = round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
+
+    poses = candidates_to_global_states(arr, float(interval_s), rear, start_us, backend)
+    states = simulate(poses, base.start_state, backend)
+    ref_poses = base.reference_poses[None]
+    per: Dict[str, List[float]] = {k: [] for k in PER_PROPOSAL + ("ep",)}
+    refs: List[Dict[str, float]] = []
+    for i in range(len(arr)):
+        v2ctx = w.context_for(states[i])
+        m = proposal_metrics_v2(v2ctx, np.concatenate([ref_poses, poses[i : i + 1]]), backend)
+        mult = multiplier_product(m)
+        ep = normalise_progress_v2(m["progress_raw"][1:], mult[1:], float(m["progress_raw"][0]), float(mult[0]))
+        for k in PER_PROPOSAL:
+            per[k].append(float(m[k][1]))
+        per["ep"].append(float(ep[0]))
+        refs.append({k: float(m[k][0]) for k in PER_PROPOSAL})
+    m = {k: np.array(v, dtype=np.float64) for k, v in per.items()}
+    unfiltered = {k: m[k].copy() for k in FILTERED}
+    human: Dict[str, float] = {}
+    filtered: List[str] = []
+    if human_filter and v2 is not None and v2.has_human:
+        hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
+        hstates = simulate(hposes, base.start_state, backend)
+        hm = proposal_metrics_v2(w.context_for(hstates[0]), hposes, backend, with_history=False)
+        hm["ep"] = normalise_progress_v2(hm["progress_raw"], multiplier_product(hm), 0.0, 0.0)
+        human = {k: float(hm[k][0]) for k in FILTERED + ("progress_raw",)}
+        for k in FILTERED:
+            if human[k] == 0.0:
+                m[k] = np.ones_like(m[k])
+                filtered.append(k)
+    ec = two_frame_extended_comfort(states, prev_states, ec_gap) if ec_gap is not None else None
+    score = epdms(m, ec)
+    return EPDMScores(
+        m["nc"],
+        m["dac"],
+        m["ddc"],
+        m["tlc"],
+        m["ep"],
+        m["ttc"],
+        m["lk"],
+        m["hc"],
+        np.full(len(arr), np.nan) if ec is None else ec,
+        score,
+        m["progress_raw"],
+        unfiltered,
+        human,
+        {k: float(np.mean([r[k] for r in refs])) for k in PER_PROPOSAL} if refs else {},
+        filtered,
+        states if return_states else None,
+        time.perf_counter() - t0,
+    )

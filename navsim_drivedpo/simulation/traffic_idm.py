@@ -1,0 +1,479 @@
+"""Reactive IDM traffic as NAVSIM v2.2 runs it for one ego trajectory (``NavsimIDMTrafficAgents``).
+
+NAVSIM v2.2's reactive policy (``traffic_agents_policies/navsim_IDM_traffic_agents.py`` ->
+``observation/navsim_idm_agents.py`` -> nuPlan's ``observation/idm/*``), re-implemented step for step with
+the same shapely operations (docs/pdms_v2_reactive.md §1-§3):
+
+* IDM agents: the VEHICLEs of the current frame, in frame order, each on the lane (or, inside an
+  INTERSECTION, the lane connector) whose polygon contains its box centre and whose baseline heading at the
+  nearest point is closest (raw difference, not wrapped); snapped onto that baseline (dropped when more than
+  ``snap_threshold`` away, or when the snapped box touches the initial ego box or an earlier agent);
+  speed |v|, path = the lane's baseline (nuPlan's path builder drops its last point), target velocity the
+  lane's speed limit or 10 m/s. The route is never extended and stop lines are never inserted: the metric
+  cache has no ``traffic_light_status`` attribute, so NAVSIM passes None and ``plan_route`` is skipped.
+* Step t = 1..40 (0.1 s): the ego occupancy is a Pacifica box CENTRED on the simulated rear axle of step
+  t - 1 (``build_ego_state_from_simulated_ego_states`` hands the rear-axle pose to ``CarFootprint`` as its
+  centre) with that step's speed and heading; agents whose box centre is > 100 m from that point are removed;
+  then agent by agent (later agents see the earlier ones' new footprints): every occupancy geometry is
+  simplified (1e-5, topology preserving), the agent's remaining path buffered by half its width (flat caps)
+  is intersected with the occupancy; with another geometry on it, the lead is the nearest of the geometries
+  on that corridor (ids that are substrings of the agent's token excluded, as nuPlan's ``not in`` does) at
+  the nearest-points distance from the agent's own occupancy geometry, with its speed projected by the
+  relative heading (the ego: |v| of the rear axle; another agent: its IDM speed; anything else: 0);
+  otherwise the lead is the path end (gap = progress to go, rear length = half the agent's length).
+  Forward-Euler IDM (acceleration clipped to [-2, 1] m/s^2, speed >= 0); the occupancy then holds the
+  agent's projected footprint (box + path ahead for length/2 + v * 1.5 s, buffered).
+* Observation of step t: every IDM agent at its progress; plus, open loop at their current-frame pose, the
+  current-frame vehicles that are not IDM agents (never built, or removed by the radius) when they touch no
+  IDM agent box of that step (nor a vehicle re-added before them) and are either stationary
+  (|v| < 0.1 m/s) outside every LANE / INTERSECTION polygon, or more than ``snap_threshold`` from the
+  baseline of their starting lane.
+
+Everything else of the scorer's observation (step 0 = the current frame as is, non-vehicle objects = log
+replay) is assembled by :func:`reactive_objects`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+import shapely
+from shapely import STRtree
+from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import nearest_points
+
+from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
+from ..scenes.lane_graph import LaneGraph
+from ..scenes.metric_scene import NUM_OBS_STEPS, TrackedObjects
+
+NUM_SIM_STEPS = 40  # 40 poses at 0.1 s after the current frame
+STEP_S = 0.1
+
+
+@dataclass(frozen=True)
+class IDMConfig:
+    """``config/common/traffic_agents_policy/navsim_IDM_traffic_agents.yaml`` (v2.2)."""
+
+    target_velocity: float = 10.0
+    min_gap_to_lead_agent: float = 1.0
+    headway_time: float = 1.5
+    accel_max: float = 1.0
+    decel_max: float = 2.0
+    minimum_path_length: float = 20.0  # only read by plan_route, which NAVSIM never calls here
+    radius: float = 100.0
+    add_open_loop_parked_vehicles: bool = True
+    snap_threshold: float = 3.0
+    heading_estimation_distance: float = 0.5  # nuPlan NuPlanPolylineMapObject default
+
+
+def principal_value(a):
+    """nuPlan ``principal_value``: (a + pi) mod 2 pi - pi."""
+    return (a - (-np.pi)) % (2 * np.pi) + (-np.pi)
+
+
+def box_polygon(x: float, y: float, h: float, length: float, width: float) -> Polygon:
+    """nuPlan ``OrientedBox.geometry``: corners FL, RL, RR, FR via ``translate_longitudinally_and_laterally``."""
+    hl, hw = length / 2.0, width / 2.0
+    half_pi = np.pi / 2.0
+    cl, sl = np.cos(h + half_pi), np.sin(h + half_pi)
+    c, s = np.cos(h), np.sin(h)
+    pts = []
+    for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)):
+        pts.append((x + ((lat * cl) + (lon * c)), y + ((lat * sl) + (lon * s))))
+    return Polygon(pts)
+
+
+def _interp_rows(knots: np.ndarray, values: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """scipy ``interp1d`` (linear, axis 0): searchsorted-left bracket clipped to [1, n-1]."""
+    n = len(knots)
+    j = np.clip(np.searchsorted(knots, q), 1, n - 1).astype(int)
+    lo, hi = j - 1, j
+    slope = (values[hi] - values[lo]) / (knots[hi] - knots[lo])[:, None]
+    return slope * (q - knots[lo])[:, None] + values[lo]
+
+
+class Path:
+    """nuPlan ``InterpolatedPath`` built by ``create_path_from_se2`` from (x, y, heading) waypoints."""
+
+    def __init__(self, states: np.ndarray):
+        states = np.asarray(states, dtype=np.float64)
+        xs, ys = states[:, 0], states[:, 1]
+        dx, dy = np.diff(xs), np.diff(ys)
+        d = np.concatenate(([dx], [dy]), axis=0)
+        progress = np.cumsum(np.append(0, np.sqrt(np.add.reduce(d * d, axis=0))))
+        repeated = np.isclose(np.diff(progress), 0.0)
+        keep = np.flatnonzero(~repeated)  # zip() with the (K-1)-long mask: the last waypoint is always dropped
+        if len(keep) < 2:
+            raise ValueError("IDM path needs >= 2 waypoints after nuPlan's filtering (baseline of >= 3 points)")
+        self.progress = progress[keep]
+        self.xy = states[keep, :2].copy()
+        self.heading = states[keep, 2].copy()
+        self._lin = np.stack([self.progress, self.xy[:, 0], self.xy[:, 1]], axis=1)
+        self._ang = np.unwrap(self.heading[:, None], axis=0)
+
+    @property
+    def start(self) -> float:
+        return float(self.progress[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.progress[-1])
+
+    def states_at(self, progresses) -> np.ndarray:
+        """(Q, 4) progress, x, y, heading at the given progresses (interp1d + AngularInterpolator)."""
+        q = np.asarray(progresses, dtype=np.float64).reshape(-1)
+        if q.min() < self.start or q.max() > self.end:
+            raise ValueError("progress exceeds path")
+        lin = _interp_rows(self.progress, self._lin, q)
+        ang = principal_value(_interp_rows(self.progress, self._ang, q))
+        return np.concatenate([lin, ang], axis=1)
+
+    def sampled(self) -> np.ndarray:
+        return np.concatenate([self.progress[:, None], self.xy, self.heading[:, None]], axis=1)
+
+    def trim_up_to(self, p: float) -> np.ndarray:
+        """``trim_path_up_to_progress``: (M, 4) rows."""
+        cut = self.states_at([p])
+        idx = np.flatnonzero(self.progress > p)
+        if idx.size > 0:
+            return np.concatenate([cut, self.sampled()[idx[0] :]], axis=0)
+        return self.sampled()[-2:]
+
+    def trim(self, start: float, end: float) -> np.ndarray:
+        """``trim_path``: (M, 4) rows."""
+        se = self.states_at([start, end])
+        front = np.flatnonzero(self.progress > start)
+        tail = np.flatnonzero(self.progress < end)
+        if front.size == 0:
+            return self.sampled()[-2:]
+        if tail.size == 0:
+            return self.sampled()[:2]
+        return np.concatenate([se[:1], self.sampled()[front[0] : tail[-1] + 1], se[1:]], axis=0)
+
+
+class Baseline:
+    """nuPlan ``NuPlanPolylineMapObject`` of a lane baseline: discrete path, nearest pose / arc length."""
+
+    def __init__(self, xy: np.ndarray, heading_distance: float = 0.5):
+        self.line = LineString(np.asarray(xy, dtype=np.float64))
+        coords = np.asarray(self.line.coords)
+        v = np.diff(coords, axis=0)
+        ang = np.arctan2(v.T[1], v.T[0])
+        ang = np.append(ang, ang[-1])
+        self.discrete = np.concatenate([coords[:, :2], ang[:, None]], axis=1)
+        self._hd = heading_distance
+
+    def nearest_arc_length(self, x: float, y: float) -> float:
+        return self.line.project(Point(x, y))
+
+    def nearest_pose(self, x: float, y: float) -> Tuple[float, float, float]:
+        arc = self.nearest_arc_length(x, y)
+        s1 = self.line.interpolate(arc)
+        s2 = self.line.interpolate(arc + self._hd)
+        if s1 == s2:
+            s2 = self.line.interpolate(arc - self._hd)
+            heading = math.atan2(s1.y - s2.y, s1.x - s2.x)
+        else:
+            heading = math.atan2(s2.y - s1.y, s2.x - s1.x)
+        return s1.x, s1.y, heading
+
+
+class LaneMap:
+    """The map queries of nuPlan's ``NuPlanMap`` that the IDM agents use, over a :class:`LaneGraph`."""
+
+    def __init__(self, graph: LaneGraph, heading_distance: float = 0.5):
+        self.graph = graph
+        self.lane_polys = [Polygon(p) for p in graph.polygons]
+        self.inter_polys = [Polygon(p) for p in graph.intersections]
+        self.baselines = [Baseline(b, heading_distance) for b in graph.baselines]
+        self.is_lane = np.array([layer == "LANE" for layer in graph.layers], dtype=bool)
+
+    def _containing(self, x: float, y: float, lanes: bool) -> List[int]:
+        pt = Point(x, y)
+        return [i for i, p in enumerate(self.lane_polys) if self.is_lane[i] == lanes and p.contains(pt)]
+
+    def in_lane(self, x: float, y: float) -> bool:
+        return len(self._containing(x, y, True)) > 0
+
+    def in_intersection(self, x: float, y: float) -> bool:
+        pt = Point(x, y)
+        return any(p.contains(pt) for p in self.inter_polys)
+
+    def starting_segment(self, x: float, y: float, h: float) -> Tuple[Optional[int], Optional[float]]:
+        """nuPlan ``get_starting_segment``: (lane index, progress) or (None, None)."""
+        if self.in_lane(x, y):
+            segs = self._containing(x, y, True)
+        elif self.in_intersection(x, y):
+            segs = self._containing(x, y, False)
+        else:
+            return None, None
+        if not segs:
+            return None, None
+        diff = [self.baselines[i].nearest_pose(x, y)[2] - h for i in segs]
+        best = segs[int(np.argmin(np.abs(diff)))]
+        return best, self.baselines[best].nearest_arc_length(x, y)
+
+
+class IDMAgent:
+    """nuPlan ``IDMAgent`` on one lane (no route planning)."""
+
+    def __init__(self, token, lane, box_lw, speed, progress, target_velocity, speed_limit, cfg: IDMConfig, path):
+        self.token = token
+        self.lane = lane
+        self.length, self.width = float(box_lw[0]), float(box_lw[1])
+        self.progress = progress
+        self.velocity = speed
+        self.target_velocity = target_velocity
+        self.speed_limit = speed_limit
+        self.cfg = cfg
+        self.path = path
+
+    def bounded_progress(self) -> float:
+        return max(self.path.start, min(self.progress, self.path.end))
+
+    def _clamp(self, p: float) -> float:
+        return max(self.path.start, min(p, self.path.end))
+
+    def pose(self) -> np.ndarray:
+        return self.path.states_at([self.bounded_progress()])[0, 1:4]
+
+    def polygon(self) -> Polygon:
+        x, y, h = self.pose()
+        return box_polygon(x, y, h, self.length, self.width)
+
+    def path_to_go(self) -> LineString:
+        return LineString(self.path.trim_up_to(self.bounded_progress())[:, 1:3])
+
+    def progress_to_go(self) -> float:
+        return self.path.end - self.progress
+
+    def projected_footprint(self):
+        start = self._clamp(self.progress - self.length / 2)
+        end = self._clamp(self.progress + self.length / 2 + self.velocity * self.cfg.headway_time)
+        line = LineString(self.path.trim(start, end)[:, 1:3])
+        return shapely.union_all([line.buffer(self.width / 2, cap_style="flat"), self.polygon()])
+
+    def propagate(self, lead_progress: float, lead_velocity: float, length_rear: float, tspan: float) -> None:
+        if self.speed_limit is not None and self.speed_limit > 0.0:
+            self.target_velocity = self.speed_limit
+        c = self.cfg
+        v = self.velocity
+        s_star = (
+            c.min_gap_to_lead_agent
+            + v * c.headway_time
+            + (v * (v - lead_velocity)) / (2 * math.sqrt(c.accel_max * c.decel_max))
+        )
+        s_alpha = max(lead_progress - 0 - length_rear, c.min_gap_to_lead_agent)
+        v_dot = c.accel_max * (1 - (v / self.target_velocity) ** 4 - (s_star / s_alpha) ** 2)
+        self.progress += 0 + tspan * v
+        self.velocity = max(v + tspan * min(max(-c.decel_max, v_dot), c.accel_max), 0)
+
+
+@dataclass
+class IDMRollout:
+    """Vehicle observation of steps 1..40. tokens: current-frame vehicles in frame order; present (V, 41) and
+    poses (V, 41, 3) box-centre poses, velocities (V, 41, 2) global (step 0 = current frame); idm: which
+    vehicles became IDM agents; parked: (V, 41) open-loop re-added."""
+
+    tokens: List[str]
+    present: np.ndarray
+    poses: np.ndarray
+    velocities: np.ndarray
+    idm: np.ndarray
+    parked: np.ndarray
+
+
+def simulate_idm(
+    vehicle_tokens: List[str],
+    vehicle_poses: np.ndarray,
+    vehicle_sizes: np.ndarray,
+    vehicle_velocities: np.ndarray,
+    ego_states: np.ndarray,
+    initial_ego_box: np.ndarray,
+    lane_map: LaneMap,
+    cfg: IDMConfig = IDMConfig(),
+) -> IDMRollout:
+    """Run NAVSIM v2.2's reactive IDM traffic against one simulated ego trajectory.
+
+    vehicle_*: the current frame's VEHICLEs (frame order): box-centre poses (V, 3), sizes (V, >= 2) length,
+    width, global velocities (V, 2). ego_states: (41, >= 5) simulated states (x, y, heading, vx, vy rear axle,
+    vx / vy in the ego frame); initial_ego_box: (4, 2) corners of the current ego footprint."""
+    V = len(vehicle_tokens)
+    poses = np.asarray(vehicle_poses, dtype=np.float64).reshape(V, 3)
+    sizes = np.asarray(vehicle_sizes, dtype=np.float64).reshape(V, -1)
+    vels = np.asarray(vehicle_velocities, dtype=np.float64).reshape(V, 2)
+    ego_states = np.asarray(ego_states, dtype=np.float64)
+    speed0 = float(np.hypot(ego_states[0, 3], ego_states[0, 4]))
+
+    # --- build_idm_agents_on_map_rails ---------------------------------------------------------------
+    init_occ: Dict[str, object] = {"ego": Polygon(np.asarray(initial_ego_box, dtype=np.float64))}
+    occupancy: Dict[str, object] = {}
+    agents: Dict[str, IDMAgent] = {}
+    start_seg: List[Tuple[Optional[int], Optional[float]]] = []
+    target = cfg.target_velocity
+    for i, tok in enumerate(vehicle_tokens):
+        x, y, h = poses[i]
+        lane, progress = lane_map.starting_segment(x, y, h)
+        start_seg.append((lane, progress))
+        if tok in agents or lane is None:
+            continue
+        base = lane_map.baselines[lane]
+        sx, sy, sh = base.nearest_pose(x, y)
+        if np.hypot(sx - x, sy - y) > cfg.snap_threshold:
+            continue
+        box = box_polygon(sx, sy, sh, sizes[i, 0], sizes[i, 1])
+        if any(g.intersects(box) for g in init_occ.values()):
+            continue
+        init_occ[tok] = box
+        occupancy[tok] = box
+        vx, vy = vels[i]
+        speed = speed0 if (np.isnan(vx) or np.isnan(vy)) else float(np.hypot(vx, vy))
+        limit = lane_map.graph.speed_limit(lane)
+        # nuPlan reassigns its target_velocity argument here: a speed limit carries over to later agents
+        target = limit or target
+        agents[tok] = IDMAgent(tok, lane, sizes[i, :2], speed, progress, target, limit, cfg, Path(base.discrete))
+    idm_tokens = set(agents)
+
+    # static parts of the parked-vehicle test (current-frame pose, never changes)
+    stationary = np.hypot(vels[:, 0], vels[:, 1]) < 0.1
+    in_lanes = np.array([lane_map.in_lane(x, y) or lane_map.in_intersection(x, y) for x, y, _ in poses], bool)
+    lateral = np.full(V, np.nan)
+    for i, (lane, _) in enumerate(start_seg):
+        if lane is not None:
+            sx, sy, _ = lane_map.baselines[lane].nearest_pose(poses[i, 0], poses[i, 1])
+            lateral[i] = np.hypot(sx - poses[i, 0], sy - poses[i, 1])
+    boxes0 = [box_polygon(poses[i, 0], poses[i, 1], poses[i, 2], sizes[i, 0], sizes[i, 1]) for i in range(V)]
+
+    n = NUM_SIM_STEPS + 1
+    present = np.zeros((V, n), dtype=bool)
+    out_poses = np.zeros((V, n, 3))
+    out_vel = np.zeros((V, n, 2))
+    parked = np.zeros((V, n), dtype=bool)
+    present[:, 0] = True
+    out_poses[:, 0] = poses
+    out_vel[:, 0] = vels
+    index = {tok: i for i, tok in enumerate(vehicle_tokens)}
+    tspan = STEP_S
+    for t in range(1, n):
+        ex, ey, eh, evx, evy = ego_states[t - 1, :5]
+        occupancy["ego"] = box_polygon(ex, ey, eh, 2.0 * HALF_LENGTH, 2.0 * HALF_WIDTH)
+        # _filter_agents_out_of_range
+        if agents:
+            centers = np.array([a.pose()[:2] for a in agents.values()])
+            dist = np.sqrt(((centers - np.array([ex, ey])) ** 2).sum(axis=1))
+            for tok in np.array(list(agents.keys()))[np.flatnonzero(dist > cfg.radius)]:
+                occupancy.pop(tok)
+                agents.pop(tok)
+        for tok, agent in agents.items():
+            path_line = agent.path_to_go()
+            for k in list(occupancy):
+                occupancy[k] = occupancy[k].simplify(1e-5, preserve_topology=True)
+            corridor = path_line.buffer(agent.width / 2, cap_style="flat")
+            # STRTreeOccupancyMap.intersects: tree query, exact test, in the tree's result order
+            keys, geoms_all = list(occupancy.keys()), list(occupancy.values())
+            found = STRtree(geoms_all).query(corridor)
+            hits = {keys[j]: geoms_all[j] for j in found if geoms_all[j].intersects(corridor)}
+            if tok not in hits:
+                raise RuntimeError("Agent's baseline does not intersect the agent itself")
+            if len(hits) > 1:
+                # the lead: nearest of the geometries ON the corridor (get_nearest_entry_to of that map)
+                others = {k: g for k, g in hits.items() if k not in tok}
+                geoms = list(others.values())
+                tree = STRtree(geoms)
+                own = hits[tok]
+                nearest = geoms[int(tree.nearest(own))]
+                nearest_id = [k for k, g in others.items() if g is nearest][0]
+                p1, p2 = nearest_points(own, nearest)
+                gap = p1.distance(p2)
+                heading = float(agent.pose()[2])
+                if "ego" in nearest_id:
+                    lead_v = float(np.hypot(evx, evy))
+                    rel = eh - heading
+                elif "stop_line" in nearest_id:
+                    lead_v, rel = 0.0, 0.0
+                elif nearest_id in agents:
+                    lead_v = agents[nearest_id].velocity
+                    rel = float(agents[nearest_id].pose()[2]) - heading
+                else:
+                    lead_v, rel = 0.0, 0.0
+                rel = principal_value(rel)
+                c, s = np.cos(rel), np.sin(rel)
+                proj = float((np.array([[c, -s], [s, c]]) @ np.array([lead_v, 0.0]))[0])
+                agent.propagate(gap, proj, 0.0, tspan)
+            else:
+                agent.propagate(agent.progress_to_go(), 0.0, agent.length / 2, tspan)
+            occupancy[tok] = agent.projected_footprint()
+        # get_observation
+        active_boxes = []
+        for tok, agent in agents.items():
+            i = index[tok]
+            x, y, h = agent.pose()
+            present[i, t] = True
+            out_poses[i, t] = (x, y, h)
+            out_vel[i, t] = (agent.velocity * np.cos(h), agent.velocity * np.sin(h))
+            active_boxes.append(box_polygon(x, y, h, agent.length, agent.width))
+        if cfg.add_open_loop_parked_vehicles:
+            for i, tok in enumerate(vehicle_tokens):
+                if tok in agents:
+                    continue
+                collides = any(boxes0[i].intersects(b) for b in active_boxes)
+                if collides:
+                    continue
+                off_rails = not np.isnan(lateral[i]) and lateral[i] > cfg.snap_threshold
+                if (stationary[i] and not in_lanes[i]) or off_rails:
+                    active_boxes.append(boxes0[i])  # NAVSIM appends to the list it tests against
+                    present[i, t] = True
+                    parked[i, t] = True
+                    out_poses[i, t] = poses[i]
+                    out_vel[i, t] = vels[i]
+    idm = np.array([tok in idm_tokens for tok in vehicle_tokens], dtype=bool)
+    return IDMRollout(list(vehicle_tokens), present, out_poses, out_vel, idm, parked)
+
+
+def reactive_objects(objects: TrackedObjects, rollout: IDMRollout) -> TrackedObjects:
+    """The scorer's observation (``simulate_environment``): step 0 = the current frame as is (every object);
+    steps 1..40: the IDM rollout's vehicles and the log replay of every other type; steps 41..50 empty.
+    Objects never present are dropped (e.g. vehicles that only appear after the current frame)."""
+    O = len(objects)
+    present = np.zeros((O, NUM_OBS_STEPS), dtype=bool)
+    poses = np.zeros((O, NUM_OBS_STEPS, 3))
+    vels = np.zeros((O, NUM_OBS_STEPS, 2))
+    n = NUM_SIM_STEPS + 1
+    present[:, 0] = objects.present[:, 0]
+    poses[:, 0] = objects.poses[:, 0]
+    vels[:, 0] = objects.velocities[:, 0]
+    veh = {tok: i for i, tok in enumerate(rollout.tokens)}
+    for o in range(O):
+        if objects.types[o] == "VEHICLE":
+            i = veh.get(objects.tokens[o])
+            if i is not None:
+                present[o, 1:n] = rollout.present[i, 1:]
+                poses[o, 1:n] = rollout.poses[i, 1:]
+                vels[o, 1:n] = rollout.velocities[i, 1:]
+        else:
+            present[o, 1:n] = objects.present[o, 1:n]
+            poses[o, 1:n] = objects.poses[o, 1:n]
+            vels[o, 1:n] = objects.velocities[o, 1:n]
+    keep = np.flatnonzero(present.any(axis=1))
+    return TrackedObjects(
+        [objects.tokens[i] for i in keep],
+        [objects.types[i] for i in keep],
+        present[keep],
+        poses[keep],
+        vels[keep],
+        objects.sizes[keep],
+    )
+
+
+def current_vehicles(objects: TrackedObjects) -> Tuple[List[str], np.ndarray, np.ndarray, np.ndarray]:
+    """(tokens, poses (V, 3), sizes (V, 3), velocities (V, 2)) of the VEHICLEs present at step 0, in order."""
+    idx = [i for i in range(len(objects)) if objects.types[i] == "VEHICLE" and objects.present[i, 0]]
+    return (
+        [objects.tokens[i] for i in idx],
+        objects.poses[idx, 0].reshape(-1, 3),
+        objects.sizes[idx].reshape(-1, 3),
+        objects.velocities[idx, 0].reshape(-1, 2),
+    )

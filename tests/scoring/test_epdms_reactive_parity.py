@@ -1,0 +1,125 @@
+"""Reactive (IDM traffic) EPDMS against the REAL NAVSIM v2.2 (tools/navsim_parity/v2_reactive).
+
+Fixtures: tests/fixtures/navsim_v2_reactive/<scene>.npz, made by make_reactive_fixtures.py (one ``pdm_score``
+call per candidate with ``NavsimIDMTrafficAgents`` as navsim_IDM_traffic_agents.yaml configures it,
+human_penalty_filter True) on the scenes of tests/fixtures/navsim_v2_reactive/scenes/ (repo scenes plus a
+``lane_graph`` block). Every discrete metric equal on every candidate, EP / EPDMS within 1e-9, the human's
+own metrics equal, and the IDM vehicles of every candidate's world at the same poses.
+"""
+
+import glob
+import hashlib
+import json
+import os
+
+import numpy as np
+import pytest
+
+from navsim_drivedpo.scenes.lane_graph import lane_graph_from_json_dict
+from navsim_drivedpo.scenes.scene_json import load_scene_json
+from navsim_drivedpo.scoring.v2 import score_candidates_v2
+from navsim_drivedpo.scoring.v2.reactive import ReactiveWorld, score_candidates_v2_reactive
+from navsim_drivedpo.simulation.traffic_idm import simulate_idm
+
+HERE = os.path.dirname(__file__)
+FIX = os.path.join(HERE, "..", "fixtures", "navsim_v2_reactive")
+NPZ = sorted(glob.glob(os.path.join(FIX, "*.npz")))
+DISCRETE = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
+TOL = 1e-9
+#: (scene, candidate, metric) where our value differs from NAVSIM's for a reason outside the reactive code:
+#: the shared scorer's TTC "agent ahead" angle (scoring/collisions._relative_angle) computes
+#: arccos(cos h * ux + sin h * uy) where nuPlan computes arccos(np.dot(ego_vector, v / np.linalg.norm(v)))
+#: (BLAS ddot, fused multiply-adds). For an IDM agent snapped on a baseline collinear with the ego's path the
+#: dot product is 1 +- 1 ulp: ours 1.0000000000000002 -> NaN -> "not ahead", NAVSIM's 0.9999999999999999 ->
+#: ahead -> TTC 0 (test_known_mismatch_is_the_ahead_angle). Log-replay objects are never exactly collinear.
+KNOWN = {("straight_3lane_lead", 36, "ttc")}
+
+
+def _load(npz):
+    z = np.load(npz)
+    name = str(z["scene_name"])
+    path = os.path.join(FIX, "scenes", name + ".json")
+    with open(path, "rb") as f:
+        assert hashlib.sha256(f.read()).hexdigest() == str(z["scene_sha256"]), f"{name}: scene changed since fixture"
+    with open(path) as f:
+        graph = lane_graph_from_json_dict(json.load(f))
+    return z, load_scene_json(path), graph
+
+
+def _equal(got, want, label):
+    same = (got == want) | (np.isnan(got) & np.isnan(want))
+    bad = np.flatnonzero(~same)
+    assert len(bad) == 0, (
+        f"{label} differs on {len(bad)} candidates, e.g. #{bad[0]}: ours {got[bad[0]]} NAVSIM {want[bad[0]]}"
+    )
+
+
+def test_fixtures_present():
+    assert len(NPZ) >= 8
+
+
+@pytest.mark.parametrize("npz", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
+def test_reactive_parity(npz):
+    z, scene, graph = _load(npz)
+    assert z["valid"].all()
+    world = ReactiveWorld(scene, graph)
+    r = score_candidates_v2_reactive(
+        scene, z["candidates"], float(z["interval"]), graph, backend="numpy", world=world, return_states=True
+    )
+    name = str(z["scene_name"])
+    known = {(c, k) for s, c, k in KNOWN if s == name}
+    mismatched = set()
+    for k in DISCRETE:
+        got, want = getattr(r, k), z[k]
+        same = (got == want) | (np.isnan(got) & np.isnan(want))
+        mismatched |= {(int(c), k) for c in np.flatnonzero(~same)}
+    assert np.max(np.abs(r.ep - z["ep"])) <= TOL
+    mismatched |= {(int(c), "score") for c in np.flatnonzero(np.abs(r.score - z["score"]) > TOL)}
+    assert mismatched == known, f"{name}: mismatches {sorted(mismatched)}, expected {sorted(known)}"
+    assert np.max(np.abs(r.progress_raw - z["progress_raw"])) <= 1e-6
+    for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):
+        if "human_" + k in z:
+            assert r.human[k] == float(z["human_" + k]), (name, k)
+    # the IDM world each candidate was scored in
+    tokens = [str(t) for t in z["veh_tokens"]]
+    for i in range(len(z["candidates"])):
+        roll = simulate_idm(*world.vehicles, r.states[i], world.ego_box, world.lane_map, world.cfg)
+        assert roll.tokens == tokens
+        np.testing.assert_array_equal(roll.present, z["veh_present"][i], err_msg=f"{name} #{i} presence")
+        m = roll.present
+        d = roll.poses[m] - z["veh_poses"][i][m]
+        d[:, 2] = np.arctan2(np.sin(d[:, 2]), np.cos(d[:, 2]))
+        assert np.abs(d).max(initial=0.0) <= 1e-9, f"{name} #{i}: IDM poses differ by {np.abs(d).max()}"
+
+
+def test_known_mismatch_is_the_ahead_angle(monkeypatch):
+    """With nuPlan's own angle arithmetic (np.dot / np.linalg.norm per event) the known mismatches vanish."""
+    import navsim_drivedpo.scoring.collisions as col
+
+    def nuplan_angle(rear, centroid):
+        out = []
+        for (x, y, h), (cx, cy) in zip(rear, centroid):
+            v = np.array([cx - x, cy - y])
+            with np.errstate(invalid="ignore"):
+                out.append(np.arccos(np.dot(np.array([np.cos(h), np.sin(h)]), v / np.linalg.norm(v))))
+        return np.array(out, dtype=np.float64).reshape(len(rear))
+
+    monkeypatch.setattr(col, "_relative_angle", nuplan_angle)
+    for name in sorted({s for s, _, _ in KNOWN}):
+        z, scene, graph = _load(os.path.join(FIX, name + ".npz"))
+        rows = sorted({c for s, c, _ in KNOWN if s == name})
+        r = score_candidates_v2_reactive(scene, z["candidates"][rows], float(z["interval"]), graph, backend="numpy")
+        for k in DISCRETE:
+            _equal(getattr(r, k), z[k][rows], f"{name} {k}")
+        assert np.max(np.abs(r.score - z["score"][rows])) <= TOL
+
+
+def test_reactive_differs_from_log_replay():
+    """The fixtures exercise reaction: some candidate's metrics differ from the non-reactive scorer's."""
+    changed = 0
+    for npz in NPZ:
+        z, scene, _ = _load(npz)
+        lr = score_candidates_v2(scene, z["candidates"], float(z["interval"]), backend="numpy")
+        for k in ("nc", "ttc", "score"):
+            changed += int(np.sum(np.abs(getattr(lr, k) - z[k]) > 1e-12))
+    assert changed > 0
