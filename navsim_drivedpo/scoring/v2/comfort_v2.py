@@ -131,14 +131,25 @@ def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overla
     if not 0 < k < current.shape[1]:
         raise ValueError(f"two-frame extended comfort: overlap start {k} steps (frame gap / 0.1 s) out of range")
     cur = current[:, :-k]
-    prev = np.broadcast_to(previous[k:][None], cur.shape)
+    prev = np.ascontiguousarray(previous[k:][None])
     n = cur.shape[1]
     t = np.arange(n) * INTERVAL_S
     dx = float(np.diff(t).mean())
-    f1 = _ec_features(cur, dx)
-    f2 = _ec_features(np.ascontiguousarray(prev[:1]), dx)
-    thresholds = (EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL)
-    ok = np.ones(len(cur), dtype=bool)
-    for a, b, th in zip(f1, f2, thresholds):
-        ok &= _rms(a - b) <= th
+    p_acc, p_jerk, p_rate, p_yacc = _ec_features(prev, dx)
+    mag = np.hypot(cur[..., 5], cur[..., 6])
+    heading = np.ascontiguousarray(cur[..., 2])
+    alive = np.arange(len(cur))
+    # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
+    alive = alive[_rms(np.round(_sg(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
+    if len(alive):
+        uh = _phase_unwrap(heading[alive])
+        keep = _rms(np.round(_sg(uh, 5, 2, 1, dx), 8) - p_rate) <= EC_YAW_RATE
+        alive, uh = alive[keep], uh[keep]
+    if len(alive):
+        keep = _rms(np.round(_sg(uh, 5, 2, 2, dx), 8) - p_yacc) <= EC_YAW_ACCEL
+        alive = alive[keep]
+    if len(alive):
+        alive = alive[_rms(_jerk(mag[alive], dx) - p_jerk) <= EC_JERK]
+    ok = np.zeros(len(cur), dtype=bool)
+    ok[alive] = True
     return ok.astype(np.float64)
