@@ -127,8 +127,14 @@ class Path:
         q = np.asarray(progresses, dtype=np.float64).reshape(-1)
         if q.min() < self.start or q.max() > self.end:
             raise ValueError("progress exceeds path")
-        lin = _interp_rows(self.progress, self._lin, q)
-        ang = principal_value(_interp_rows(self.progress, self._ang, q))
+        # one searchsorted for both interpolators (the same bracket and arithmetic as interp1d's)
+        j = np.clip(np.searchsorted(self.progress, q), 1, len(self.progress) - 1)
+        lo = j - 1
+        k_lo = self.progress[lo]
+        span = (self.progress[j] - k_lo)[:, None]
+        dq = (q - k_lo)[:, None]
+        lin = (self._lin[j] - self._lin[lo]) / span * dq + self._lin[lo]
+        ang = principal_value((self._ang[j] - self._ang[lo]) / span * dq + self._ang[lo])
         return np.concatenate([lin, ang], axis=1)
 
     def sampled(self) -> np.ndarray:
@@ -230,6 +236,8 @@ class IDMAgent:
         self.speed_limit = speed_limit
         self.cfg = cfg
         self.path = path
+        self._pose_at = None
+        self._pose = None
 
     def bounded_progress(self) -> float:
         return max(self.path.start, min(self.progress, self.path.end))
@@ -238,7 +246,11 @@ class IDMAgent:
         return max(self.path.start, min(p, self.path.end))
 
     def pose(self) -> np.ndarray:
-        return self.path.states_at([self.bounded_progress()])[0, 1:4]
+        p = self.bounded_progress()
+        if self._pose_at != p:  # cached until the progress changes (nuPlan caches the Agent the same way)
+            self._pose = self.path.states_at([p])[0, 1:4]
+            self._pose_at = p
+        return self._pose
 
     def polygon(self) -> Polygon:
         x, y, h = self.pose()

@@ -23,7 +23,11 @@ from navsim_drivedpo.simulation.traffic_idm import simulate_idm
 
 HERE = os.path.dirname(__file__)
 FIX = os.path.join(HERE, "..", "fixtures", "navsim_v2_reactive")
-NPZ = sorted(glob.glob(os.path.join(FIX, "*.npz")))
+NPZ = [  # scene fixtures (two_stage.npz is tests/evaluation/test_two_stage.py's)
+    p
+    for p in sorted(glob.glob(os.path.join(FIX, "*.npz")))
+    if os.path.exists(os.path.join(FIX, "scenes", os.path.basename(p)[:-4] + ".json"))
+]
 DISCRETE = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
 TOL = 1e-9
 #: (scene, candidate, metric) where our value differs from NAVSIM's for a reason outside the reactive code:
