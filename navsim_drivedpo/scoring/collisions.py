@@ -140,8 +140,9 @@ def compiled_contacts(ctx, states, coords, cos, sin, offsets=(0,), ttc=False):
     """:func:`box_contacts` (``first_only``) with the compiled broad phase (:func:`.kernels.contact_pairs`), for
     every step offset s of ``offsets`` in one pass: ego boxes ``coords`` (P, T, 5, 2) of ``states`` (P, T, 11);
     with ``ttc`` their centres are translated by (cos h * speed, sin h * speed) * s * 0.1 and pairs are
-    eligible where speed >= TTC_SPEED. Margins within AMBIGUOUS of zero are decided by GEOS, as in the numpy
-    path. Returns (p, t, o, offset index), the first contact t of each (p, offset, o)."""
+    eligible where speed >= TTC_SPEED (``ttc``: a bool or one bool per offset). Margins within AMBIGUOUS of zero
+    are decided by GEOS, as in the numpy path. Returns (p, t, o, offset index), the first contact t of each
+    (p, offset, o)."""
     from .kernels import HIT, contact_pairs
 
     objs = ctx.objects
@@ -149,8 +150,9 @@ def compiled_contacts(ctx, states, coords, cos, sin, offsets=(0,), ttc=False):
         return (np.zeros(0, int),) * 4
     obj = (objs.centers, objs.present, objs.cos, objs.sin, objs.half_length, objs.half_width)
     offs = np.asarray(offsets, dtype=np.int64)
+    flags = np.broadcast_to(np.asarray(ttc, dtype=np.bool_), offs.shape).copy()
     p, t, o, kind, si = contact_pairs(
-        states, coords, cos, sin, obj, objs.radius, offs, bool(ttc), bool(ttc), TTC_SPEED, EGO_RADIUS, AMBIGUOUS
+        states, coords, cos, sin, obj, objs.radius, offs, flags, flags, TTC_SPEED, EGO_RADIUS, AMBIGUOUS
     )
     hit = kind == HIT
     amb = ~hit
@@ -158,11 +160,11 @@ def compiled_contacts(ctx, states, coords, cos, sin, offsets=(0,), ttc=False):
         pa, ta = p[amb], t[amb]
         st = ta + offs[si[amb]]
         quads = coords[pa, ta, :4]
-        if ttc:
+        if flags.any():
             speed = np.hypot(states[pa, ta, 3], states[pa, ta, 4])
             dt = offs[si[amb]].astype(np.float64) * 0.1
             shift = np.stack([(cos[pa, ta] * speed) * dt, (sin[pa, ta] * speed) * dt], axis=-1)
-            quads = quads + shift[:, None, :]
+            quads = np.where(flags[si[amb]][:, None, None], quads + shift[:, None, :], quads)
         hit[amb] = shapely.intersects(_ring(quads), shapely.polygons(objs.corners[o[amb], st]))
     p, t, o, si = p[hit], t[hit], o[hit], si[hit]
     if len(p):  # (p, offset, o, t) order: keep the first t of each (p, offset, o)
@@ -171,6 +173,16 @@ def compiled_contacts(ctx, states, coords, cos, sin, offsets=(0,), ttc=False):
         keep[1:] = key[1:] != key[:-1]
         p, t, o, si = p[keep], t[keep], o[keep], si[keep]
     return p, t, o, si
+
+
+def compiled_nc_ttc_contacts(ctx, states, coords, cos, sin):
+    """The contacts of NC and of TTC in one compiled pass over the candidates (offsets 0 unshifted, then
+    TTC_OFFSETS shifted and masked): ((p, t, o) of NC, (p, t, o, TTC offset index)), as
+    :func:`compiled_contacts` gives them one metric at a time."""
+    offs = (0,) + tuple(TTC_OFFSETS)
+    p, t, o, si = compiled_contacts(ctx, states, coords, cos, sin, offs, (False,) + (True,) * len(TTC_OFFSETS))
+    nc = si == 0
+    return (p[nc], t[nc], o[nc]), (p[~nc], t[~nc], o[~nc], si[~nc] - 1)
 
 
 def _relative_angle(rear: np.ndarray, centroid: np.ndarray) -> np.ndarray:
@@ -196,9 +208,12 @@ def _first_events(P: int, O: int, cand: np.ndarray, obj: np.ndarray, order: np.n
     return cand[sel], obj[sel], order[sel]
 
 
-def no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None) -> np.ndarray:
+def no_at_fault_collisions(
+    ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None, contacts=None
+) -> np.ndarray:
     """(P,) NC in {0, 0.5, 1}. ctx: ScoringContext; states (P, T, 11), coords (P, T, 5, 2), multiple /
-    non_drivable (P, T) bool; trig: (cos, sin) of the state headings when already computed."""
+    non_drivable (P, T) bool; trig: (cos, sin) of the state headings when already computed; contacts (numba):
+    the (p, t, o) contacts when already found (:func:`compiled_nc_ttc_contacts`)."""
     P, T = states.shape[:2]
     objs = ctx.objects
     O = len(objs.tokens)
@@ -206,7 +221,9 @@ def no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend=
     if O == 0:
         return nc
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
-    if backend == "numba":
+    if contacts is not None:
+        c, t, o = contacts
+    elif backend == "numba":
         c, t, o, _ = compiled_contacts(ctx, states, coords, cos, sin)
     else:
         c, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
@@ -233,8 +250,10 @@ def no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend=
     return nc
 
 
-def time_to_collision(ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None) -> np.ndarray:
-    """(P,) TTC in {0, 1}; the arguments as :func:`no_at_fault_collisions`."""
+def time_to_collision(
+    ctx, states, coords, multiple, non_drivable, backend="numpy", trig=None, contacts=None
+) -> np.ndarray:
+    """(P,) TTC in {0, 1}; the arguments as :func:`no_at_fault_collisions` (contacts: (p, t, o, offset index))."""
     P, T = states.shape[:2]
     objs = ctx.objects
     O = len(objs.tokens)
@@ -243,8 +262,9 @@ def time_to_collision(ctx, states, coords, multiple, non_drivable, backend="nump
         return ttc
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
     n_off = len(TTC_OFFSETS)
-    if backend == "numba":
-        p, t, o, si = compiled_contacts(ctx, states, coords, cos, sin, TTC_OFFSETS, ttc=True)
+    if contacts is not None or backend == "numba":
+        got = contacts if contacts is not None else compiled_contacts(ctx, states, coords, cos, sin, TTC_OFFSETS, True)
+        p, t, o, si = got
         c, o, ordr = _first_events(P, O, p, o, t * n_off + si)
     else:
         speeds = np.hypot(states[..., 3], states[..., 4])

@@ -58,9 +58,10 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     for every step offset s of ``offsets`` (NC: [0]; TTC: [0, 3, 6, 9]) in one pass over the candidates.
 
     states (P, T, 11) (speeds hypot(vx, vy)), coords (P, T, 5, 2) ego boxes (the centre, index 4, is used),
-    translated by (cos h * speed) * (s * 0.1) when ``shifted`` (TTC projection, as the numpy path's
-    ``coords[:, :, 4] + dxy * dt``); ecos, esin (P, T) heading cosines/sines; a pair is eligible when
-    ``speed >= min_speed`` (only when ``use_mask``). obj = (ocen (O, S, 2), opres, ocos, osin (O, S), ohl,
+    translated by (cos h * speed) * (s * 0.1) where ``shifted[i]`` for offset i (TTC projection, as the numpy
+    path's ``coords[:, :, 4] + dxy * dt``); ecos, esin (P, T) heading cosines/sines; a pair is eligible when
+    ``speed >= min_speed`` (only where ``use_mask[i]``); NC and TTC run in one pass as offsets [0, 0, 3, 6, 9]
+    with flags [F, T, T, T, T]. obj = (ocen (O, S, 2), opres, ocos, osin (O, S), ohl,
     ohw (O,)) object tracks, compared at step t + s; orad (O,). Returns (p, t, o, kind, offset index) in
     (p, offset, o, t) order: every near pair whose margin is within ``ambiguous`` of zero (kind
     AMBIGUOUS_PAIR, for GEOS) and, per (p, offset, o), the first pair with margin > ambiguous (kind HIT);
@@ -76,6 +77,11 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     origin = np.empty((S, 2))
     dts = np.empty(S)
     every = np.ones(T, np.bool_)
+    any_shift = False
+    any_speed = False
+    for si in range(S):
+        any_shift = any_shift or shifted[si]
+        any_speed = any_speed or shifted[si] or use_mask[si]
     for si in range(S):
         so = offsets[si]
         dts[si] = float(so) * 0.1
@@ -85,7 +91,7 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
         lims[o] = ego_radius + orad[o] + 1e-6
     speed0 = math.hypot(states[0, 0, 3], states[0, 0, 4]) if P else 0.0
     for si in range(S):  # the numpy path's origin: the first (shifted) ego centre
-        if shifted:
+        if shifted[si]:
             origin[si, 0] = coords[0, 0, 4, 0] + (ecos[0, 0] * speed0) * dts[si]
             origin[si, 1] = coords[0, 0, 4, 1] + (esin[0, 0] * speed0) * dts[si]
         else:
@@ -110,7 +116,7 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
     rs = np.empty(cap, np.int64)
     n = 0
     for p in range(P):
-        if shifted or use_mask:
+        if any_speed:
             for t in range(T):
                 vx, vy = states[p, t, 3], states[p, t, 4]
                 speed[t] = abs(vx) if vy == 0.0 else math.hypot(vx, vy)  # hypot(x, +-0) = |x| exactly
@@ -121,7 +127,7 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
         for t in range(T):
             ux[t], uy[t] = coords[p, t, 4, 0], coords[p, t, 4, 1]
         _chunk_boxes(ux, uy, every, eb)
-        if shifted:
+        if any_shift:
             whole = 0.0
             for c in range(nch):
                 m = 0.0
@@ -132,10 +138,12 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
             smax[nch] = whole
         for si in range(S):
             dt = dts[si]
+            sh = shifted[si]
+            msk = use_mask[si]
             for c in range(nch + 1):
-                pad[c] = (smax[c] * dt * (1.0 + 1e-12) + 1e-6) if shifted else 0.0
-                have[c] = not shifted
-            if not shifted:
+                pad[c] = (smax[c] * dt * (1.0 + 1e-12) + 1e-6) if sh else 0.0
+                have[c] = not sh
+            if not sh:
                 for t in range(T):
                     ex[t], ey[t] = ux[t], uy[t]
             ox0, oy0 = origin[si, 0], origin[si, 1]
@@ -182,7 +190,7 @@ def contact_pairs(states, coords, ecos, esin, obj, orad, offsets, shifted, use_m
                         dy = ey[t] - ocen[o, st, 1]
                         if not (dx * dx + dy * dy <= lim2):
                             continue
-                        if use_mask and not (speed[t] >= min_speed):
+                        if msk and not (speed[t] >= min_speed):
                             continue
                         tx = (ocen[o, st, 0] - ox0) - (ex[t] - ox0)
                         ty = (ocen[o, st, 1] - oy0) - (ey[t] - oy0)

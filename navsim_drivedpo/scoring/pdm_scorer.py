@@ -19,7 +19,7 @@ from ..simulation.backend import resolve_backend
 from ..simulation.pdm_simulator import simulate, simulate_with_boxes
 from ..simulation.trajectory_interpolation import candidates_to_global_states
 from .allocator import keep_freed_memory
-from .collisions import no_at_fault_collisions, time_to_collision
+from .collisions import compiled_nc_ttc_contacts, no_at_fault_collisions, time_to_collision
 from .comfort import comfort, comfort_compiled
 from .ego_areas import DIRECT_BELOW, ego_areas
 from .ego_geometry import ego_coords
@@ -149,14 +149,18 @@ def score_proposals(
     tick("simulation + boxes")
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     tick("ego areas")
-    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig)
+    nc_contacts = ttc_contacts = None
+    if backend == "numba" and len(ctx.objects.tokens):
+        nc_contacts, ttc_contacts = compiled_nc_ttc_contacts(ctx, states, coords, cos, sin)  # one pass for both
+        tick("NC + TTC broad phase")
+    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig, nc_contacts)
     tick("NC")
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     ddc = _ddc(coords, oncoming, backend)
     tick("DAC, DDC")
     progress = _progress(ctx, coords, backend)
     tick("progress")
-    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig)
+    ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig, ttc_contacts)
     tick("TTC")
     c = comfort_compiled(states) if backend == "numba" else comfort(states)
     tick("comfort")

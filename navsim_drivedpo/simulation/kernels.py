@@ -112,6 +112,15 @@ def velocity_profile(z: np.ndarray) -> np.ndarray:
 
 
 @njit(inline="always")
+def _mod_two_pi(a):
+    """``a % (2 pi)`` with Python's / numpy's remainder: ``a`` itself where 0 <= a < 2 pi (fmod returns it there,
+    no sign fix-up; + 0.0 makes a -0.0 the remainder's +0.0), else the remainder (fmod is a slow libm call)."""
+    if 0.0 <= a < _TWO_PI:
+        return a + 0.0
+    return a % _TWO_PI
+
+
+@njit(inline="always")
 def _wrap(a):
     return math.atan2(math.sin(a), math.cos(a))
 
@@ -168,7 +177,6 @@ def simulate_boxes(
     coords = np.empty((P, T, 5, 2))
     cos = np.empty((P, T))
     sin = np.empty((P, T))
-    curv = np.empty(HORIZON)
     b_lon = HORIZON * DT
     inverse = -1 / (b_lon * Q_LON * b_lon + R_LON)
     dt = DT_MODEL
@@ -198,8 +206,6 @@ def simulate_boxes(
                 e_lat = -ex * ref_sin[p, k] + ey * ref_cos[p, k]
                 e_head = _wrap_small(h - poses[p, k, 2])
                 length = ridx - k
-                for j in range(HORIZON):
-                    curv[j] = k_prof[p, k + j] if j < length else k_prof[p, ridx]
                 accel = inverse * b_lon * Q_LON * (1.0 * v + 0.0 - v_ref)
                 pp = 0.0
                 q = 0.0
@@ -216,7 +222,7 @@ def simulate_boxes(
                     acc = acc + step
                     aj = uj * DT
                     bb = uj * DT / PACIFICA_WHEEL_BASE
-                    gamma = -uj * curv[j] * DT
+                    gamma = -uj * (k_prof[p, k + j] if j < length else k_prof[p, ridx]) * DT
                     q = q + aj * r
                     pp = pp + aj
                     r = r + bb
@@ -239,7 +245,7 @@ def simulate_boxes(
             steer_rate = (steer_f - steer) / dt
             x_new = x + (v * ch) * dt
             y_new = y + (v * sh) * dt
-            h_new = (h + (v * tan_steer / PACIFICA_WHEEL_BASE) * dt + _PI) % _TWO_PI - _PI
+            h_new = _mod_two_pi(h + (v * tan_steer / PACIFICA_WHEEL_BASE) * dt + _PI) - _PI
             v_new = v + a_new * dt
             s_new = min(max(steer + steer_rate * dt, -MAX_STEERING), MAX_STEERING)
             tan_steer = math.tan(s_new)
@@ -334,7 +340,7 @@ def knots_to_grid(x, y, h, start, kt, qf, lo, hi):
         for k in range(1, K):
             cur = h[n, k - 1]
             dd = cur - prev
-            ddmod = (dd - (-_PI)) % _TWO_PI + (-_PI)
+            ddmod = _mod_two_pi(dd - (-_PI)) + (-_PI)
             if ddmod == -_PI and dd > 0:
                 ddmod = _PI
             corr = ddmod - dd
@@ -350,7 +356,7 @@ def knots_to_grid(x, y, h, start, kt, qf, lo, hi):
             xi = (kx[b] - kx[a]) / dt * u + kx[a]
             yi = (ky[b] - ky[a]) / dt * u + ky[a]
             hv = (kh[b] - kh[a]) / dt * u + kh[a]
-            hv = (hv + _PI) % _TWO_PI - _PI
+            hv = _mod_two_pi(hv + _PI) - _PI
             c, s = math.cos(hv), math.sin(hv)
             cx = xi + REAR_AXLE_TO_CENTER * c
             cy = yi + REAR_AXLE_TO_CENTER * s
