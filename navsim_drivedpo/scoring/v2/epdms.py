@@ -224,7 +224,7 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
 TLC_BLOCK = 5  # steps tested together (proposals that already failed are dropped between blocks)
 
 
-def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
+def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """(P,) TLC: 0 once the ego box intersects (touching counts) a red-light polygon of the same step.
 
     In blocks of steps, for the proposals still compliant: a bounding-circle test against the polygon's box,
@@ -249,7 +249,18 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray) -> np.ndarray:
                 continue
             p, t = alive[pi], st[ti]
             quads = coords[p, t, :4]
-            inside = shapely.contains_xy(poly, quads[..., 0].ravel(), quads[..., 1].ravel()).reshape(-1, 4).any(axis=1)
+            lo_, hi_ = quads.min(axis=1), quads.max(axis=1)  # the box's own bounds: disjoint bounds cannot touch
+            keep = (lo_[:, 0] <= b[2]) & (hi_[:, 0] >= b[0]) & (lo_[:, 1] <= b[3]) & (hi_[:, 1] >= b[1])
+            if not keep.all():
+                p, t, quads = p[keep], t[keep], quads[keep]
+                if len(p) == 0:
+                    continue
+            qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
+            if backend == "numba" and v2ctx.ctx._raster is not None:  # the scene's raster: exact contains_xy bits
+                words = v2ctx.ctx._raster.membership(qx, qy, backend="numba")[:, i // 64]
+                inside = ((words >> np.uint64(i % 64)) & np.uint64(1)).astype(bool).reshape(-1, 4).any(axis=1)
+            else:
+                inside = shapely.contains_xy(poly, qx, qy).reshape(-1, 4).any(axis=1)
             hit = inside.copy()
             rest = np.flatnonzero(~inside & ~np.isin(p, p[inside]))  # proposals without a certain hit yet
             if len(rest):
@@ -330,7 +341,7 @@ def proposal_metrics_v2(
         "nc": nc,
         "dac": dac,
         "ddc": ddc,
-        "tlc": _tlc(v2ctx, coords),
+        "tlc": _tlc(v2ctx, coords, backend),
         "ttc": ttc,
         "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter, backend),
         "hc": _history_comfort(v2ctx.history if with_history else None, states),
