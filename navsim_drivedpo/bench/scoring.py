@@ -66,8 +66,6 @@ def json_scene_files(scenes_json: Optional[str]) -> List[str]:
 def print_stage_split(scenes, anchors, interval: float, backends) -> None:
     """CPU ms per scene of every stage (:func:`..scoring.pdm_scorer.score_candidates` ``stage_times``), mean
     over the scenes, per backend, in a separate pass (the timing above runs without the stage timer)."""
-    import numpy as np
-
     from ..scoring import score_candidates
 
     split = {}
@@ -76,11 +74,11 @@ def print_stage_split(scenes, anchors, interval: float, backends) -> None:
         for _, scene, _ in scenes:
             score_candidates(scene, anchors, interval, backend=b, stage_times=times)
         split[b] = {k: v / len(scenes) * 1e3 for k, v in times.items()}
-    keys = list(split[backends[-1]])
+    keys = list(split[backends[-1]]) + [k for k in split[backends[0]] if k not in split[backends[-1]]]
     print(f"stage split at {len(anchors)} anchors (cpu ms per scene, mean over {len(scenes)} scenes):")
     print("  " + f"{'stage':<30}" + "".join(f"{b:>9}" for b in backends))
     for k in keys:
-        print("  " + f"{k:<30}" + "".join(f"{split[b].get(k, np.nan):9.1f}" for b in backends))
+        print("  " + f"{k:<30}" + "".join(f"{split[b][k]:9.1f}" if k in split[b] else f"{'-':>9}" for b in backends))
     print("  " + f"{'total':<30}" + "".join(f"{sum(split[b].values()):9.1f}" for b in backends))
 
 

@@ -640,9 +640,16 @@ def phase_unwrap(states):
 
 @njit(inline="always")
 def _rounded_within(a, p, lo, hi):
+    """lo < round(a[p, j], 8) < hi for every j. round(v, 8) is within 0.5e-8 + |v| 2^-52 of v (< 1e-8 below
+    |v| = 1e6), so a value farther than 1e-8 from both bounds (and below 1e6) is decided without rounding."""
     for j in range(a.shape[1]):
-        v = _round8(a[p, j])
-        if not (v > lo and v < hi):
+        v = a[p, j]
+        if abs(v) < 1e6 and abs(v - lo) > 1e-8 and abs(v - hi) > 1e-8:
+            ok = v > lo and v < hi
+        else:
+            r = _round8(v)
+            ok = r > lo and r < hi
+        if not ok:
             return False
     return True
 
