@@ -58,13 +58,18 @@ def bench_build(
         "scorer_version": r.scorer_version,
         "failed": len(r.failed),
         "cpu_seconds": r.cpu_seconds,
+        "first_result_s": r.first_result_s,
+        "steady_scenes_per_s": r.steady_scenes_per_s,
     }
     cpu = f", cpu {r.cpu_seconds:.2f} s ({r.cpu_seconds / r.num_scenes:.3f} s/scene)" if r.cpu_seconds else ""
+    steady = ""
+    if r.first_result_s is not None:
+        steady = f"; first result after {r.first_result_s:.2f} s, then {r.steady_scenes_per_s:.2f} scenes/s"
     print(
         f"cache build bench: {r.num_scenes} scenes x {r.num_anchors} anchors, {workers} worker(s), scorer "
         f"{r.scorer_version}: "
         f"{r.seconds:.2f} s wall{cpu}, {out['anchor_scenes_per_s']:,.0f} anchor-scenes/s "
-        f"({out['scenes_per_s']:.1f} scenes/s)" + (f", {len(r.failed)} failed" if r.failed else "")
+        f"({out['scenes_per_s']:.1f} scenes/s){steady}" + (f", {len(r.failed)} failed" if r.failed else "")
     )
     return out
 
@@ -85,12 +90,15 @@ def bench_cache(anchors: Any = None, scenes: int = 12, workers=(1, 2), seed: int
         rows = [bench_build(d, anchors, workers=w) for w in workers]
     base = rows[0]
     for r in rows[1:]:
+        ratio = base["workers"] / r["workers"]
         speedup = base["seconds"] / r["seconds"]
+        steady = r["steady_scenes_per_s"] / base["steady_scenes_per_s"]
         cpu = ""
         if base["cpu_seconds"] and r["cpu_seconds"]:
             cpu = f"; cpu {r['cpu_seconds'] / base['cpu_seconds']:.2f}x the {base['workers']}-worker build's"
         print(
-            f"  {r['workers']} vs {base['workers']} worker(s): wall speedup {speedup:.2f}x, parallel efficiency "
-            f"{speedup * base['workers'] / r['workers']:.0%}{cpu}; load average now {os.getloadavg()[0]:.2f}"
+            f"  {r['workers']} vs {base['workers']} worker(s): wall speedup {speedup:.2f}x (parallel efficiency "
+            f"{speedup * ratio:.0%}), steady state after the first result {steady:.2f}x ({steady * ratio:.0%})"
+            f"{cpu}; load average now {os.getloadavg()[0]:.2f}"
         )
     return rows

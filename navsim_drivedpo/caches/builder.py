@@ -696,6 +696,17 @@ class BuildReport:
     #: CPU seconds of the scoring processes: this process with one worker, the sum over the workers (start-up
     #: included) with ``workers`` > 1; None on Ray (not measured)
     cpu_seconds: Optional[float] = None
+    #: seconds from the start of the run to its first scene result (worker start-up plus one scene)
+    first_result_s: Optional[float] = None
+    #: seconds from the first scene result to the last (the steady state, without start-up)
+    steady_seconds: Optional[float] = None
+
+    @property
+    def steady_scenes_per_s(self) -> float:
+        """Scenes per second after the first result: (scored - 1) / steady_seconds (start-up excluded)."""
+        if not self.steady_seconds or self.scenes_scored < 2:
+            return float("nan")
+        return (self.scenes_scored - 1) / self.steady_seconds
 
     @property
     def anchor_scenes_per_s(self) -> float:
@@ -814,6 +825,7 @@ def _build_into(
     buffers: Dict[int, Dict[str, Tuple[Optional[bytes], Optional[str]]]] = {sid: {} for sid in pending}
     cpu0 = time.process_time()
     worker_cpu: Dict[int, float] = {}
+    t_first = t_last = None
     if tasks:
         if ray:
             results = _run_ray(ray_address, workers, source.spec, scorer_spec, a.poses, a.interval_s, tasks)
@@ -839,6 +851,8 @@ def _build_into(
         n_failed = 0
         try:
             for token, row, reason in results:
+                t_last = time.perf_counter()
+                t_first = t_last if t_first is None else t_first
                 sid = shard_of[token]
                 buffers[sid][token] = (row, reason)
                 report.scenes_scored += 1
@@ -856,6 +870,9 @@ def _build_into(
                 close()
     report.failed = writer.failed()
     report.seconds = time.perf_counter() - t0
+    if tasks and t_first is not None:
+        report.first_result_s = t_first - t0
+        report.steady_seconds = t_last - t_first
     if not ray:
         report.cpu_seconds = sum(worker_cpu.values()) if workers > 1 else time.process_time() - cpu0
     return report
