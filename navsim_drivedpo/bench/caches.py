@@ -61,7 +61,12 @@ def bench_build(
         "first_result_s": r.first_result_s,
         "steady_scenes_per_s": r.steady_scenes_per_s,
     }
-    cpu = f", cpu {r.cpu_seconds:.2f} s ({r.cpu_seconds / r.num_scenes:.3f} s/scene)" if r.cpu_seconds else ""
+    cpu = ""
+    if r.cpu_seconds:
+        cpu = (
+            f", cpu {r.cpu_seconds:.2f} s ({r.cpu_seconds / r.num_scenes:.3f} s/scene, "
+            f"{r.cpu_seconds / (r.seconds * workers):.0%} of {workers} core(s) over the wall time)"
+        )
     steady = ""
     if r.first_result_s is not None:
         steady = f"; first result after {r.first_result_s:.2f} s, then {r.steady_scenes_per_s:.2f} scenes/s"
