@@ -62,13 +62,20 @@ def test_fixtures_present():
     assert len(NPZ) >= 8
 
 
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request):
+    if request.param == "numba":
+        pytest.importorskip("numba")
+    return request.param
+
+
 @pytest.mark.parametrize("npz", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
-def test_reactive_parity(npz):
+def test_reactive_parity(npz, backend):
     z, scene, graph = _load(npz)
     assert z["valid"].all()
     world = ReactiveWorld(scene, graph)
     r = score_candidates_v2_reactive(
-        scene, z["candidates"], float(z["interval"]), graph, backend="numpy", world=world, return_states=True
+        scene, z["candidates"], float(z["interval"]), graph, backend=backend, world=world, return_states=True
     )
     name = str(z["scene_name"])
     known = {(c, k) for s, c, k in KNOWN if s == name}
@@ -84,6 +91,8 @@ def test_reactive_parity(npz):
     for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):
         if "human_" + k in z:
             assert r.human[k] == float(z["human_" + k]), (name, k)
+    if backend != "numpy":
+        return
     # the IDM world each candidate was scored in
     tokens = [str(t) for t in z["veh_tokens"]]
     for i in range(len(z["candidates"])):

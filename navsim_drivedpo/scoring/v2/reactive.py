@@ -85,7 +85,8 @@ def score_candidates_v2_reactive(
 ) -> EPDMScores:
     """NAVSIM v2.2 ``pdm_score`` with ``NavsimIDMTrafficAgents`` (+ ``compute_final_scores``) of (N, T, 3)
     ego-frame candidates, each submitted alone. Same fields and EC handling as ``score_candidates_v2``;
-    ``lane_graph``: the lanes the IDM agents drive on (scenes.lane_graph)."""
+    ``lane_graph``: the lanes the IDM agents drive on (scenes.lane_graph). ``reference``: (N,) arrays (the
+    reference is scored once per candidate, in that candidate's IDM world)."""
     arr = validate_candidates(candidates, interval_s)
     backend = resolve_backend(backend)
     t0 = time.perf_counter()
@@ -149,7 +150,7 @@ def score_candidates_v2_reactive(
         m["progress_raw"],
         unfiltered,
         human,
-        {k: float(np.mean([r[k] for r in refs])) for k in PER_PROPOSAL} if refs else {},
+        {k: np.array([r[k] for r in refs], dtype=np.float64) for k in PER_PROPOSAL},
         filtered,
         states if return_states else None,
         time.perf_counter() - t0,
