@@ -36,7 +36,7 @@ TOL = 1e-9
 #: (BLAS ddot, fused multiply-adds). For an IDM agent snapped on a baseline collinear with the ego's path the
 #: dot product is 1 +- 1 ulp: ours 1.0000000000000002 -> NaN -> "not ahead", NAVSIM's 0.9999999999999999 ->
 #: ahead -> TTC 0 (test_known_mismatch_is_the_ahead_angle). Log-replay objects are never exactly collinear.
-KNOWN = {("straight_3lane_lead", 36, "ttc")}
+KNOWN = {("straight_3lane_lead", 36, "ttc"), ("idm_stalled_parked", 36, "ttc")}
 
 
 def _load(npz):

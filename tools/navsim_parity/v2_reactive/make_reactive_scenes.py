@@ -31,7 +31,20 @@ SOURCES = [
     "objects_mid_horizon",
     "v2_human_collides",
 ]
-SPEED_LIMITS = {"straight_3lane_lead": {"lane_a_left": 8.0}}
+SPEED_LIMITS = {"straight_3lane_lead": {"lane_a_left": 8.0}, "idm_stalled_parked": {"lane_a_left": 8.0}}
+#: variant scenes: (source, [(token, u, v, heading offset, speed)]) with objects added in the ego frame
+#: (u ahead, v left of the current rear axle): a stalled car in a lane (an IDM agent: it drives off), a car
+#: parked in the car park (re-added open loop), a car moving off the lanes (dropped after the current frame)
+VARIANTS = {
+    "idm_stalled_parked": (
+        "straight_3lane_lead",
+        [
+            ("veh_stalled", 45.0, 3.5, 0.0, 0.0),
+            ("veh_parked_lot", 20.0, -12.0, math.pi / 2, 0.0),
+            ("veh_walkway_moving", -10.0, -6.8, 0.0, 2.0),
+        ],
+    )
+}
 
 
 def baseline_for(ring: np.ndarray, heading_hint: float) -> np.ndarray:
@@ -78,6 +91,35 @@ def add_lane_graph(scene: dict) -> dict:
     return out
 
 
+def add_vehicles(scene: dict, name: str, vehicles) -> dict:
+    out = json.loads(json.dumps(scene))
+    out["name"] = name
+    ra = scene["ego"]["rear_axle"]
+    x0, y0, h0 = float(ra["x"]), float(ra["y"]), float(ra["heading"])
+    c, s = math.cos(h0), math.sin(h0)
+    dt = float(scene["tracked_objects"].get("interval_s", 0.1))
+    for k, frame in enumerate(out["tracked_objects"]["frames"]):
+        for tok, u, v, dh, speed in vehicles:
+            h = h0 + dh
+            x = x0 + u * c - v * s + speed * k * dt * math.cos(h)
+            y = y0 + u * s + v * c + speed * k * dt * math.sin(h)
+            frame.append(
+                {
+                    "token": tok,
+                    "type": "VEHICLE",
+                    "x": x,
+                    "y": y,
+                    "heading": math.atan2(math.sin(h), math.cos(h)),
+                    "length": 4.8,
+                    "width": 2.0,
+                    "height": 1.7,
+                    "vx": speed * math.cos(h),
+                    "vy": speed * math.sin(h),
+                }
+            )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--src", default=os.path.join(ROOT, "tests/fixtures/navsim_v2/scenes"))
@@ -87,6 +129,13 @@ def main() -> None:
     for name in SOURCES:
         with open(os.path.join(a.src, name + ".json")) as f:
             scene = json.load(f)
+        with open(os.path.join(a.out, name + ".json"), "w") as f:
+            json.dump(add_lane_graph(scene), f, indent=1)
+            f.write("\n")
+        print(name)
+    for name, (src, vehicles) in VARIANTS.items():
+        with open(os.path.join(a.src, src + ".json")) as f:
+            scene = add_vehicles(json.load(f), name, vehicles)
         with open(os.path.join(a.out, name + ".json"), "w") as f:
             json.dump(add_lane_graph(scene), f, indent=1)
             f.write("\n")
