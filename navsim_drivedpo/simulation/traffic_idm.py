@@ -303,12 +303,19 @@ def simulate_idm(
     vehicle_poses: np.ndarray,
     vehicle_sizes: np.ndarray,
     vehicle_velocities: np.ndarray,
-    ego_states: np.ndarray,
+    ego_states: Optional[np.ndarray],
     initial_ego_box: np.ndarray,
     lane_map: LaneMap,
     cfg: IDMConfig = IDMConfig(),
+    record: Optional[Dict[str, list]] = None,
 ) -> IDMRollout:
     """Run NAVSIM v2.2's reactive IDM traffic against one simulated ego trajectory.
+
+    ``ego_states=None``: the world without the ego after the current frame (no ego occupancy, no radius
+    filter; the initial ego box still shapes the agent build); ``record`` (a dict) then receives, per step, the
+    agents' box centres before the step ("centers": (K_t, 2)), their corridors ("corridors": K_t polygons),
+    which :func:`ego_free_mask` tests candidates against, and "tie": whether some lead choice had equidistant
+    candidates (then the STR-tree order, which the ego's presence changes, decides: no shortcut).
 
     vehicle_*: the current frame's VEHICLEs (frame order): box-centre poses (V, 3), sizes (V, >= 2) length,
     width, global velocities (V, 2). ego_states: (41, >= 5) simulated states (x, y, heading, vx, vy rear axle,
@@ -317,8 +324,15 @@ def simulate_idm(
     poses = np.asarray(vehicle_poses, dtype=np.float64).reshape(V, 3)
     sizes = np.asarray(vehicle_sizes, dtype=np.float64).reshape(V, -1)
     vels = np.asarray(vehicle_velocities, dtype=np.float64).reshape(V, 2)
-    ego_states = np.asarray(ego_states, dtype=np.float64)
-    speed0 = float(np.hypot(ego_states[0, 3], ego_states[0, 4]))
+    if ego_states is not None:
+        ego_states = np.asarray(ego_states, dtype=np.float64)
+        speed0 = float(np.hypot(ego_states[0, 3], ego_states[0, 4]))
+    else:
+        speed0 = np.nan  # only read for NaN agent velocities, which the ego-free world does not support
+        if np.isnan(vels).any():
+            raise ValueError("ego-free IDM world: NaN vehicle velocities need the ego's speed")
+    if record is not None:
+        record["centers"], record["corridors"], record["tie"] = [], [], False
 
     # --- build_idm_agents_on_map_rails ---------------------------------------------------------------
     init_occ: Dict[str, object] = {"ego": Polygon(np.asarray(initial_ego_box, dtype=np.float64))}
@@ -370,10 +384,14 @@ def simulate_idm(
     index = {tok: i for i, tok in enumerate(vehicle_tokens)}
     tspan = STEP_S
     for t in range(1, n):
-        ex, ey, eh, evx, evy = ego_states[t - 1, :5]
-        occupancy["ego"] = box_polygon(ex, ey, eh, 2.0 * HALF_LENGTH, 2.0 * HALF_WIDTH)
+        if ego_states is not None:
+            ex, ey, eh, evx, evy = ego_states[t - 1, :5]
+            occupancy["ego"] = box_polygon(ex, ey, eh, 2.0 * HALF_LENGTH, 2.0 * HALF_WIDTH)
+        if record is not None:
+            record["centers"].append(np.array([a.pose()[:2] for a in agents.values()]).reshape(-1, 2))
+            record["corridors"].append([])
         # _filter_agents_out_of_range
-        if agents:
+        if agents and ego_states is not None:
             centers = np.array([a.pose()[:2] for a in agents.values()])
             dist = np.sqrt(((centers - np.array([ex, ey])) ** 2).sum(axis=1))
             for tok in np.array(list(agents.keys()))[np.flatnonzero(dist > cfg.radius)]:
@@ -384,6 +402,8 @@ def simulate_idm(
             for k in list(occupancy):
                 occupancy[k] = occupancy[k].simplify(1e-5, preserve_topology=True)
             corridor = path_line.buffer(agent.width / 2, cap_style="flat")
+            if record is not None:
+                record["corridors"][-1].append(corridor)
             # STRTreeOccupancyMap.intersects: tree query, exact test, in the tree's result order
             keys, geoms_all = list(occupancy.keys()), list(occupancy.values())
             found = STRtree(geoms_all).query(corridor)
@@ -396,6 +416,9 @@ def simulate_idm(
                 geoms = list(others.values())
                 tree = STRtree(geoms)
                 own = hits[tok]
+                if record is not None and len(geoms) > 1:  # equidistant entries: the tree order decides
+                    dd = shapely.distance(own, np.array(geoms, dtype=object))
+                    record["tie"] = record["tie"] or int(np.sum(dd == dd.min())) > 1
                 nearest = geoms[int(tree.nearest(own))]
                 nearest_id = [k for k, g in others.items() if g is nearest][0]
                 p1, p2 = nearest_points(own, nearest)
@@ -443,6 +466,48 @@ def simulate_idm(
                     out_vel[i, t] = vels[i]
     idm = np.array([tok in idm_tokens for tok in vehicle_tokens], dtype=bool)
     return IDMRollout(list(vehicle_tokens), present, out_poses, out_vel, idm, parked)
+
+
+def ego_free_mask(
+    ego_states: np.ndarray, record: Dict[str, list], cfg: IDMConfig = IDMConfig(), margin: float = 1e-6
+) -> np.ndarray:
+    """(N,) True where a candidate's IDM world is certainly the ego-free one (``simulate_idm(ego_states=None,
+    record=...)``): at every step t its ego box of step t - 1 stays more than ``margin`` away from every
+    agent corridor of step t (so the ego is never on a corridor and never a lead), and every agent stays
+    within ``radius - margin`` of its rear axle (so the radius filter removes nothing). ego_states (N, 41, >= 3).
+    The margin keeps decisions that rounding could flip on the exact per-candidate simulation."""
+    states = np.asarray(ego_states, dtype=np.float64)
+    N = len(states)
+    ok = np.ones(N, dtype=bool)
+    hl, hw = HALF_LENGTH, HALF_WIDTH
+    half_pi = np.pi / 2.0
+    for t in range(1, NUM_SIM_STEPS + 1):
+        centers = record["centers"][t - 1]
+        corridors = record["corridors"][t - 1]
+        if len(centers) == 0 or not ok.any():
+            continue
+        idx = np.flatnonzero(ok)
+        ex, ey, eh = states[idx, t - 1, 0], states[idx, t - 1, 1], states[idx, t - 1, 2]
+        d = np.sqrt((centers[None, :, 0] - ex[:, None]) ** 2 + (centers[None, :, 1] - ey[:, None]) ** 2)
+        ok[idx[(d > cfg.radius - margin).any(axis=1)]] = False
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0 or not corridors:
+            continue
+        ex, ey, eh = states[idx, t - 1, 0], states[idx, t - 1, 1], states[idx, t - 1, 2]
+        cl, sl, c, s = np.cos(eh + half_pi), np.sin(eh + half_pi), np.cos(eh), np.sin(eh)
+        corners = np.stack(
+            [
+                np.stack([ex + ((lat * cl) + (lon * c)), ey + ((lat * sl) + (lon * s))], axis=-1)
+                for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))
+            ],
+            axis=1,
+        )
+        boxes = shapely.polygons(corners)
+        near = np.zeros(len(idx), dtype=bool)
+        for corridor in corridors:
+            near |= shapely.distance(corridor, boxes) <= margin
+        ok[idx[near]] = False
+    return ok
 
 
 def reactive_objects(objects: TrackedObjects, rollout: IDMRollout) -> TrackedObjects:

@@ -136,3 +136,35 @@ def test_reactive_differs_from_log_replay():
         for k in ("nc", "ttc", "score"):
             changed += int(np.sum(np.abs(getattr(lr, k) - z[k]) > 1e-12))
     assert changed > 0
+
+
+def test_shortcut_worlds_are_exact():
+    """Candidates the shortcut scores in the ego-free world have exactly that world when simulated alone."""
+    from navsim_drivedpo.simulation.pdm_simulator import simulate
+    from navsim_drivedpo.simulation.trajectory_interpolation import candidates_to_global_states
+
+    shared_total = 0
+    for npz in NPZ:
+        z, scene, graph = _load(npz)
+        w = ReactiveWorld(scene, graph)
+        poses = candidates_to_global_states(z["candidates"], 0.5, scene.ego.rear_axle, int(scene.ego.time_us), "numpy")
+        states = simulate(poses, w.base.start_state, "numpy")
+        mask = w.shared_mask(states)
+        shared_total += int(mask.sum())
+        rec: dict = {}
+        free = simulate_idm(*w.vehicles, None, w.ego_box, w.lane_map, w.cfg, rec)
+        for i in np.flatnonzero(mask):
+            roll = simulate_idm(*w.vehicles, states[i], w.ego_box, w.lane_map, w.cfg)
+            np.testing.assert_array_equal(roll.present, free.present)
+            np.testing.assert_array_equal(roll.poses, free.poses)
+    assert shared_total >= 100
+
+
+def test_shortcut_off_gives_the_same_scores():
+    z, scene, graph = _load(os.path.join(FIX, "straight_3lane_lead.npz"))
+    a = score_candidates_v2_reactive(scene, z["candidates"], 0.5, graph, backend="numpy", human_filter=False)
+    b = score_candidates_v2_reactive(
+        scene, z["candidates"], 0.5, graph, backend="numpy", human_filter=False, shortcut=False
+    )
+    for k in DISCRETE + ("ep", "score", "progress_raw"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)

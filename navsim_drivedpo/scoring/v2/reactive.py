@@ -28,13 +28,21 @@ from ...scenes.lane_graph import LaneGraph
 from ...scenes.metric_scene import MetricScene
 from ...simulation.backend import resolve_backend
 from ...simulation.pdm_simulator import simulate
-from ...simulation.traffic_idm import IDMConfig, LaneMap, current_vehicles, reactive_objects, simulate_idm
+from ...simulation.traffic_idm import (
+    IDMConfig,
+    LaneMap,
+    current_vehicles,
+    ego_free_mask,
+    reactive_objects,
+    simulate_idm,
+)
 from ...simulation.trajectory_interpolation import candidates_to_global_states
 from ..pdm_scorer import validate_candidates
 from ..scene_context import ScoringContext
 from .comfort_v2 import two_frame_extended_comfort
 from .epdms import (
     FILTERED,
+    MAX_CHUNK,
     NUM_STEPS,
     PER_PROPOSAL,
     EPDMScores,
@@ -62,13 +70,35 @@ class ReactiveWorld:
         self.red = red_light_steps(scene)
         self.history = history_states(scene)
 
-    def context_for(self, ego_states: np.ndarray) -> V2Context:
-        """The V2Context whose observation is the IDM world driven against ``ego_states`` (41, 11)."""
-        tokens, poses, sizes, vels = self.vehicles
-        roll = simulate_idm(tokens, poses, sizes, vels, ego_states, self.ego_box, self.lane_map, self.cfg)
+        self._free = None
+
+    def ego_free(self):
+        """(V2Context, record) of the IDM world without the ego after the current frame (built once)."""
+        if self._free is None:
+            rec: dict = {}
+            tokens, poses, sizes, vels = self.vehicles
+            roll = simulate_idm(tokens, poses, sizes, vels, None, self.ego_box, self.lane_map, self.cfg, rec)
+            self._free = (self._context(roll), rec)
+        return self._free
+
+    def shared_mask(self, states: np.ndarray) -> np.ndarray:
+        """(N,) candidates whose IDM world is the ego-free one (traffic_idm.ego_free_mask), none after a tie."""
+        ctx, rec = self.ego_free()
+        if rec["tie"]:
+            return np.zeros(len(states), dtype=bool)
+        return ego_free_mask(states, rec, self.cfg)
+
+    def _context(self, roll) -> V2Context:
         objects = reactive_objects(self.scene.objects, roll)
         ctx = ScoringContext.build(dataclasses.replace(self.scene, objects=objects))
         return V2Context(dataclasses.replace(self.base, objects=ctx.objects), self.red, self.history, [])
+
+    def context_for(self, ego_states: np.ndarray) -> V2Context:
+        """The V2Context whose observation is the IDM world driven against ``ego_states`` (41, 11)."""
+        tokens, poses, sizes, vels = self.vehicles
+        return self._context(
+            simulate_idm(tokens, poses, sizes, vels, ego_states, self.ego_box, self.lane_map, self.cfg)
+        )
 
 
 def score_candidates_v2_reactive(
@@ -82,11 +112,14 @@ def score_candidates_v2_reactive(
     previous_time_us: Optional[int] = None,
     world: Optional[ReactiveWorld] = None,
     return_states: bool = False,
+    shortcut: bool = True,
 ) -> EPDMScores:
     """NAVSIM v2.2 ``pdm_score`` with ``NavsimIDMTrafficAgents`` (+ ``compute_final_scores``) of (N, T, 3)
     ego-frame candidates, each submitted alone. Same fields and EC handling as ``score_candidates_v2``;
     ``lane_graph``: the lanes the IDM agents drive on (scenes.lane_graph). ``reference``: (N,) arrays (the
-    reference is scored once per candidate, in that candidate's IDM world)."""
+    reference is scored once per candidate, in that candidate's IDM world). ``shortcut``: candidates whose
+    ego never comes near an IDM agent's corridor nor takes an agent beyond the radius share the ego-free IDM
+    world (``ReactiveWorld.shared_mask``) and are scored together in it; False simulates every candidate."""
     arr = validate_candidates(candidates, interval_s)
     backend = resolve_backend(backend)
     t0 = time.perf_counter()
@@ -109,18 +142,29 @@ def score_candidates_v2_reactive(
     poses = candidates_to_global_states(arr, float(interval_s), rear, start_us, backend)
     states = simulate(poses, base.start_state, backend)
     ref_poses = base.reference_poses[None]
-    per: Dict[str, List[float]] = {k: [] for k in PER_PROPOSAL + ("ep",)}
-    refs: List[Dict[str, float]] = []
-    for i in range(len(arr)):
-        v2ctx = w.context_for(states[i])
-        m = proposal_metrics_v2(v2ctx, np.concatenate([ref_poses, poses[i : i + 1]]), backend)
+    N = len(arr)
+    per: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL + ("ep",)}
+    refs: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL}
+
+    def _store(rows: np.ndarray, m: Dict[str, np.ndarray]) -> None:  # m: reference first, then ``rows``
         mult = multiplier_product(m)
         ep = normalise_progress_v2(m["progress_raw"][1:], mult[1:], float(m["progress_raw"][0]), float(mult[0]))
         for k in PER_PROPOSAL:
-            per[k].append(float(m[k][1]))
-        per["ep"].append(float(ep[0]))
-        refs.append({k: float(m[k][0]) for k in PER_PROPOSAL})
-    m = {k: np.array(v, dtype=np.float64) for k, v in per.items()}
+            per[k][rows] = m[k][1:]
+            refs[k][rows] = m[k][0]
+        per["ep"][rows] = ep
+
+    shared = w.shared_mask(states) if shortcut and N else np.zeros(N, dtype=bool)
+    rows = np.flatnonzero(shared)
+    if len(rows):  # one world for all of them: scored together, the reference once
+        ctx, _ = w.ego_free()
+        for lo in range(0, len(rows), MAX_CHUNK):
+            part = rows[lo : lo + MAX_CHUNK]
+            _store(part, proposal_metrics_v2(ctx, np.concatenate([ref_poses, poses[part]]), backend))
+    for i in np.flatnonzero(~shared):
+        m = proposal_metrics_v2(w.context_for(states[i]), np.concatenate([ref_poses, poses[i : i + 1]]), backend)
+        _store(np.array([i]), m)
+    m = per
     unfiltered = {k: m[k].copy() for k in FILTERED}
     human: Dict[str, float] = {}
     filtered: List[str] = []
@@ -150,7 +194,7 @@ def score_candidates_v2_reactive(
         m["progress_raw"],
         unfiltered,
         human,
-        {k: np.array([r[k] for r in refs], dtype=np.float64) for k in PER_PROPOSAL},
+        refs,
         filtered,
         states if return_states else None,
         time.perf_counter() - t0,
