@@ -168,3 +168,29 @@ def test_shortcut_off_gives_the_same_scores():
     )
     for k in DISCRETE + ("ep", "score", "progress_raw"):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+
+
+SAMPLE = sorted(glob.glob(os.path.join(FIX, "vocab_sample", "*.npz")))
+#: (scene, sample row, metric) known to differ, for the reason given at KNOWN
+KNOWN_SAMPLE: set = set()
+
+
+@pytest.mark.parametrize("npz", SAMPLE, ids=[os.path.basename(p)[:-4] for p in SAMPLE])
+def test_vocabulary_sample_reactive_parity(npz, vocab_8192_path):
+    """96 public-vocabulary anchors at 0.1 s per scene (``anchor_rows``), real NAVSIM v2.2 reactive scores."""
+    z = np.load(npz)
+    name = str(z["scene_name"])
+    with open(vocab_8192_path, "rb") as f:
+        assert hashlib.sha256(f.read()).hexdigest() == str(z["vocab_sha256"])
+    _, scene, graph = _load(os.path.join(FIX, name + ".npz"))
+    cands = np.load(vocab_8192_path).astype(np.float64)[z["anchor_rows"]]
+    assert z["valid"].all()
+    r = score_candidates_v2_reactive(scene, cands, 0.1, graph, backend="numpy")
+    mismatched = set()
+    for k in DISCRETE:
+        got, want = getattr(r, k), z[k]
+        same = (got == want) | (np.isnan(got) & np.isnan(want))
+        mismatched |= {(int(c), k) for c in np.flatnonzero(~same)}
+    mismatched |= {(int(c), "score") for c in np.flatnonzero(np.abs(r.score - z["score"]) > TOL)}
+    assert mismatched == {(c, k) for s, c, k in KNOWN_SAMPLE if s == name}, f"{name}: {sorted(mismatched)}"
+    assert np.max(np.abs(r.ep - z["ep"])) <= TOL

@@ -227,6 +227,13 @@ def main() -> None:
     ap.add_argument("--interval", type=float, required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--limit", type=int, default=0)
+    ap.add_argument(
+        "--sample",
+        type=int,
+        default=0,
+        help="N rows drawn with default_rng(--seed), sorted; stored as anchor_rows, the candidates not stored",
+    )
+    ap.add_argument("--seed", type=int, default=20251215)
     a = ap.parse_args()
     nv2.setup_reference_paths(a.navsim, a.nuplan)
     import warnings
@@ -236,6 +243,11 @@ def main() -> None:
     for s in a.scenes:
         paths += sorted(glob.glob(os.path.join(s, "*.json"))) if os.path.isdir(s) else [s]
     cands = np.load(a.candidates).astype(np.float64)
+    rows = None
+    vocab_sha = nv2.file_sha256(a.candidates)
+    if a.sample:
+        rows = np.sort(np.random.default_rng(a.seed).choice(len(cands), a.sample, replace=False))
+        cands = cands[rows]
     if a.limit:
         cands = cands[: a.limit]
     cand_sha = hashlib.sha256(np.ascontiguousarray(cands).tobytes()).hexdigest()
@@ -251,7 +263,11 @@ def main() -> None:
         res["scene_sha256"] = np.array(nv2.file_sha256(p))
         res["scene_name"] = np.array(name)
         res["candidates_sha256"] = np.array(cand_sha)
-        res["candidates"] = cands
+        if rows is None:
+            res["candidates"] = cands
+        else:
+            res["anchor_rows"] = rows.astype(np.int64)
+            res["vocab_sha256"] = np.array(vocab_sha)
         tmp = dst + ".tmp.npz"
         np.savez_compressed(tmp, **res)
         os.replace(tmp, dst)
