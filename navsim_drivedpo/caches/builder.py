@@ -574,6 +574,8 @@ def _default_start_method() -> str:
     return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
 
 
+#: thread-count variables of the BLAS / OpenMP runtimes, set to 1 for the pool's workers (unless already set)
+WORKER_BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 #: forkserver preload for our scorer: the server imports it once (scorer, numba kernels loaded by a warm-up)
 #: and every worker is forked with them in memory (see :mod:`..scoring.preload`)
 SCORER_PRELOAD = "navsim_drivedpo.scoring.preload"
@@ -605,6 +607,12 @@ def _run_pool(
         # takes effect when this process starts its forkserver (the first pool); '__main__' is the default
         ctx.set_forkserver_preload(["__main__", SCORER_PRELOAD])
     cpu = {} if cpu is None else cpu
+    # the workers parallelise over scenes: each runs BLAS on one thread (N workers x all-core BLAS thread pools
+    # oversubscribe the cores), unless the caller set the variables; the environment is the workers' (and the
+    # forkserver's) at their start, and this process's own BLAS is loaded already
+    saved = {v: os.environ.get(v) for v in WORKER_BLAS_VARS}
+    for v in WORKER_BLAS_VARS:
+        os.environ.setdefault(v, "1")
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=init_args)
     window = 4 * workers
     it = iter(tasks)
@@ -630,6 +638,11 @@ def _run_pool(
         ) from None
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
+        for v, val in saved.items():
+            if val is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = val
 
 
 def _run_ray(
