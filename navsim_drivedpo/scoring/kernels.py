@@ -1,10 +1,13 @@
-"""numba kernels of the scorer (backend ``"numba"``, :mod:`..simulation.backend`): the
-collision / TTC broad phase with its separating-axis test, the map raster look-up and the ego-area bit tests.
+"""numba kernels of the scorer (backend ``"numba"``, :mod:`..simulation.backend`): the NC / TTC broad phase
+with its separating-axis test (all step offsets in one pass), GEOS's prepared point-in-polygon (map raster
+fill, raster look-up with the exact cells, ego-area bits), progress along the centreline, DDC window sums and
+comfort's rounding / unwrap / bounds.
 
 Each kernel repeats the numpy path's arithmetic in the same order (no fast-math), so it returns the same
-numbers; what numpy leaves to shapely (GEOS) stays with shapely: SAT margins within 1e-7 m of touching and
-points in raster cells that a polygon boundary touches are returned to the caller, which decides them with
-shapely exactly as the numpy path does. Compiled on first use and cached on disk (``cache=True``).
+numbers. Where the numpy path calls GEOS for point-in-polygon, :func:`_contains` repeats GEOS's own arithmetic
+(envelope, RayCrossingCounter, CGAlgorithmsDD's filtered double-double orientation); SAT margins within 1e-7 m
+of touching are returned to the caller, which decides them with shapely exactly as the numpy path does.
+Compiled on first use and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ class MapRaster:
     and samples within 1e-6 m of a cell edge also mark the neighbour, so every cell the boundary touches is
     marked despite rounding. A cell that no boundary touches is wholly inside or outside, decided by its
     centre. Queries answer INSIDE cells from the bitmask and resolve EXACT (point, polygon) pairs with
-    ``shapely.contains_xy``; points outside the region are tested directly. Built coarse-to-fine.
+    ``shapely.contains_xy``; points outside the region are tested directly. Built coarse-to-fine. With
+    ``backend="numba"`` the same steps run compiled, GEOS's point-in-polygon included
+    (:func:`.kernels._contains`), with the same bits.
     """
 
     EPS = 1e-6
