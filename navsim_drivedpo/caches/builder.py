@@ -135,8 +135,9 @@ def resolve_scorer(
 
 
 def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Optional[np.ndarray]:
-    """The set's score with its optional weighted metrics added where the result has them finite (v2's EC, weight
-    2: NAVSIM's score includes it when the scene has a previous frame); None when the result has none finite."""
+    """The set's score with its optional weighted metrics added where the result has them finite (v2's EC,
+    ``optional_weights`` 2: NAVSIM's score includes it when the scene has a previous frame); None when the result
+    has none finite."""
     extra = {}
     for m in getattr(ms, "optional", {}):
         v = res.get(m) if isinstance(res, dict) else getattr(res, m, None)
@@ -151,10 +152,11 @@ def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Op
         prod = prod * vals[m]
     weighted = sum(vals[m] * w for m, w in ms.weights.items())
     total = np.full(n, ms.total_weight)
-    for v in extra.values():
+    for m, v in extra.items():
         ok = np.isfinite(v)
-        weighted = weighted + np.where(ok, v, 0.0) * 2.0
-        total = total + np.where(ok, 2.0, 0.0)
+        w = float(getattr(ms, "optional_weights", {}).get(m, 0.0))
+        weighted = weighted + np.where(ok, v, 0.0) * w
+        total = total + np.where(ok, w, 0.0)
     return prod * (weighted / total)
 
 

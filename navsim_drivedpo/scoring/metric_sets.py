@@ -38,7 +38,7 @@ class MetricSet:
     the only continuous one). multipliers: multiplied, in NAVSIM's order. weights: averaged metrics and weights, in
     NAVSIM's summation order. score_name: what the score is called (``pdms`` / ``epdms``); the score CSV column is
     NAVSIM's ``score`` in both. optional: metrics a score result may carry that are neither stored nor scored
-    (v2's EC, see the module docstring).
+    (v2's EC, see the module docstring); optional_weights: their weight where a result has them (EC: 2).
     """
 
     name: str
@@ -50,6 +50,7 @@ class MetricSet:
     score_name: str
     formula: str
     optional: Dict[str, str] = field(default_factory=dict)
+    optional_weights: Dict[str, float] = field(default_factory=dict)
 
     @property
     def total_weight(self) -> float:
@@ -130,6 +131,7 @@ V2 = MetricSet(
     score_name="epdms",
     formula="nc * dac * tlc * ddc * (5 * ep + 5 * ttc + 2 * lk + 2 * hc) / 14",
     optional={"ec": "two_frame_extended_comfort"},
+    optional_weights={"ec": 2.0},  # WeightedMetricIndex.TWO_FRAME_EXTENDED_COMFORT, after HC
 )
 
 METRIC_SETS: Dict[str, MetricSet] = {V1_1_NAME: V1_1, V2_NAME: V2}

@@ -36,6 +36,7 @@ from ..collisions import EGO_RADIUS, no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
 from ..ego_geometry import box_corners, ego_coords
 from ..pdm_scorer import _ddc, _progress, validate_candidates
+from ..metric_sets import V2 as _V2
 from ..scene_context import ScoringContext
 from .comfort_v2 import history_comfortable, two_frame_extended_comfort
 
@@ -49,25 +50,13 @@ TL_HOLD = 5  # traffic-light status of the 2 Hz frame, held for 5 steps of 0.1 s
 HISTORY_STEP_US = 100000
 MAX_CHUNK = 8192
 
-#: EPDMS weights (WeightedMetricIndex order: EP, TTC, LK, HC, EC)
-WEIGHTED_V2 = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}
-MULTIPLIERS_V2 = ("nc", "dac", "ddc", "tlc")
+#: EPDMS weights (WeightedMetricIndex order: EP, TTC, LK, HC, EC), from the one home of the metric sets
+WEIGHTED_V2 = {**_V2.weights, **_V2.optional_weights}
 #: metrics the human-agent filter may reset to 1 (every PDMResults column but the aggregates)
-FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
+FILTERED = _V2.names
 PER_PROPOSAL = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "progress_raw")
 #: NAVSIM v2 PDMResults names / CSV columns
-NAVSIM_NAMES_V2 = {
-    "nc": "no_at_fault_collisions",
-    "dac": "drivable_area_compliance",
-    "ddc": "driving_direction_compliance",
-    "tlc": "traffic_light_compliance",
-    "ep": "ego_progress",
-    "ttc": "time_to_collision_within_bound",
-    "lk": "lane_keeping",
-    "hc": "history_comfort",
-    "ec": "two_frame_extended_comfort",
-    "score": "score",
-}
+NAVSIM_NAMES_V2 = {**_V2.navsim_names, **_V2.optional, "score": "score"}
 
 
 @dataclass
