@@ -185,14 +185,40 @@ def compiled_nc_ttc_contacts(ctx, states, coords, cos, sin):
     return (p[nc], t[nc], o[nc]), (p[~nc], t[~nc], o[~nc], si[~nc] - 1)
 
 
+#: where our vectorized angle is this close to a decision (|dot| = 1, where arccos turns NaN, or the 30 / 150 deg
+#: thresholds), nuPlan's own arithmetic decides (:func:`_relative_angle`)
+_DOT_EDGE = 1e-12
+_ANGLE_EDGE = 1e-9
+
+
+def _nuplan_relative_angle(x: float, y: float, h: float, cx: float, cy: float) -> float:
+    """nuPlan ``get_agent_relative_angle`` with its own operations: ``np.dot`` of the heading vector with
+    ``v / np.linalg.norm(v)`` (BLAS ``ddot``, whose rounding, e.g. fused multiply-adds, differs from a plain
+    ``a*b + c*d`` by an ulp)."""
+    v = np.array([cx - x, cy - y])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(np.arccos(np.dot(np.array([np.cos(h), np.sin(h)]), v / np.linalg.norm(v))))
+
+
 def _relative_angle(rear: np.ndarray, centroid: np.ndarray) -> np.ndarray:
-    """nuPlan get_agent_relative_angle: arccos(heading . unit(c - p)); NaN when undefined."""
+    """nuPlan get_agent_relative_angle: arccos(heading . unit(c - p)); NaN when undefined.
+
+    Vectorized, then recomputed with nuPlan's own ``np.dot`` / ``np.linalg.norm`` where the result is within
+    rounding of a decision: |dot| within 1e-12 of 1 (an object straight ahead / behind on the ego's axis, e.g. an
+    IDM agent snapped onto a baseline collinear with the ego's path: ours 1 + 1 ulp -> NaN -> "not ahead", nuPlan's
+    1 - 1 ulp -> ahead) or the angle within 1e-9 rad of the 30 / 150 deg thresholds. Elsewhere both are equal to
+    the decision."""
     dx = centroid[:, 0] - rear[:, 0]
     dy = centroid[:, 1] - rear[:, 1]
     with np.errstate(invalid="ignore", divide="ignore"):
         n = np.sqrt(dx * dx + dy * dy)
         dot = np.cos(rear[:, 2]) * (dx / n) + np.sin(rear[:, 2]) * (dy / n)
-        return np.arccos(dot)
+        ang = np.arccos(dot)
+        edge = ~(np.abs(np.abs(dot) - 1.0) > _DOT_EDGE)  # NaN included
+        edge |= (np.abs(ang - AHEAD) < _ANGLE_EDGE) | (np.abs(ang - BEHIND) < _ANGLE_EDGE)
+    for i in np.flatnonzero(edge):
+        ang[i] = _nuplan_relative_angle(rear[i, 0], rear[i, 1], rear[i, 2], centroid[i, 0], centroid[i, 1])
+    return ang
 
 
 def _first_events(P: int, O: int, cand: np.ndarray, obj: np.ndarray, order: np.ndarray):

@@ -30,13 +30,13 @@ NPZ = [  # scene fixtures (two_stage.npz is tests/evaluation/test_two_stage.py's
 ]
 DISCRETE = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
 TOL = 1e-9
-#: (scene, candidate, metric) where our value differs from NAVSIM's for a reason outside the reactive code:
-#: the shared scorer's TTC "agent ahead" angle (scoring/collisions._relative_angle) computes
-#: arccos(cos h * ux + sin h * uy) where nuPlan computes arccos(np.dot(ego_vector, v / np.linalg.norm(v)))
-#: (BLAS ddot, fused multiply-adds). For an IDM agent snapped on a baseline collinear with the ego's path the
-#: dot product is 1 +- 1 ulp: ours 1.0000000000000002 -> NaN -> "not ahead", NAVSIM's 0.9999999999999999 ->
-#: ahead -> TTC 0 (test_known_mismatch_is_the_ahead_angle). Log-replay objects are never exactly collinear.
-KNOWN = {("straight_3lane_lead", 36, "ttc"), ("idm_stalled_parked", 36, "ttc")}
+#: (scene, candidate, metric) where our value differs from NAVSIM's: none. Candidate 36 of straight_3lane_lead and
+#: idm_stalled_parked differed in TTC until scoring/collisions._relative_angle let nuPlan's own arithmetic
+#: (np.dot / np.linalg.norm, BLAS rounding) decide where the dot product is within rounding of 1: an IDM agent
+#: snapped on a baseline collinear with the ego's path gave 1 + 1 ulp (-> NaN -> "not ahead") with a plain
+#: a*b + c*d and 1 - 1 ulp (ahead -> TTC 0) in NAVSIM (test_collinear_agent_is_ahead_as_in_nuplan).
+KNOWN: set = set()
+COLLINEAR = {("straight_3lane_lead", 36, "ttc"), ("idm_stalled_parked", 36, "ttc")}
 
 
 def _load(npz):
@@ -105,26 +105,24 @@ def test_reactive_parity(npz, backend):
         assert np.abs(d).max(initial=0.0) <= 1e-9, f"{name} #{i}: IDM poses differ by {np.abs(d).max()}"
 
 
-def test_known_mismatch_is_the_ahead_angle(monkeypatch):
-    """With nuPlan's own angle arithmetic (np.dot / np.linalg.norm per event) the known mismatches vanish."""
+def test_collinear_agent_is_ahead_as_in_nuplan():
+    """The two candidates whose TTC hinged on 1 ulp of the "agent ahead" dot product now match NAVSIM."""
     import navsim_drivedpo.scoring.collisions as col
 
-    def nuplan_angle(rear, centroid):
-        out = []
-        for (x, y, h), (cx, cy) in zip(rear, centroid):
-            v = np.array([cx - x, cy - y])
-            with np.errstate(invalid="ignore"):
-                out.append(np.arccos(np.dot(np.array([np.cos(h), np.sin(h)]), v / np.linalg.norm(v))))
-        return np.array(out, dtype=np.float64).reshape(len(rear))
-
-    monkeypatch.setattr(col, "_relative_angle", nuplan_angle)
-    for name in sorted({s for s, _, _ in KNOWN}):
+    for name in sorted({s for s, _, _ in COLLINEAR}):
         z, scene, graph = _load(os.path.join(FIX, name + ".npz"))
-        rows = sorted({c for s, c, _ in KNOWN if s == name})
+        rows = sorted({c for s, c, _ in COLLINEAR if s == name})
         r = score_candidates_v2_reactive(scene, z["candidates"][rows], float(z["interval"]), graph, backend="numpy")
         for k in DISCRETE:
             _equal(getattr(r, k), z[k][rows], f"{name} {k}")
         assert np.max(np.abs(r.score - z["score"][rows])) <= TOL
+    # the edge itself: an object exactly on the ego's axis, where a plain a*b + c*d can round past 1
+    h = np.arctan2(3.0, 4.0)
+    rear = np.array([[300000.0, 4000000.0, h]])
+    cen = rear[:, :2] + 7.0 * np.array([[np.cos(h), np.sin(h)]])
+    want = col._nuplan_relative_angle(rear[0, 0], rear[0, 1], h, cen[0, 0], cen[0, 1])
+    got = col._relative_angle(rear, cen)[0]
+    assert (np.isnan(got) and np.isnan(want)) or got == want
 
 
 def test_reactive_differs_from_log_replay():
