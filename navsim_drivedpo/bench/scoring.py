@@ -119,10 +119,11 @@ def run_scoring_bench(
         f"{', '.join(backends)}; load average {os.getloadavg()[0]:.2f} (2 cores shared: figures are noisy)"
     )
     t0 = time.perf_counter()
-    score_candidates(scenes[0][1], anchors[:64], interval, backend=backends[-1])  # imports, JIT cache load
+    warm = anchors[:256]  # >= 20,000 box points: the raster path, so every kernel is loaded (or compiled) here
+    score_candidates(scenes[0][1], warm, interval, backend=backends[-1])  # imports, JIT cache load
     print(f"first call ({backends[-1]}: imports, kernel cache load or compile): {time.perf_counter() - t0:.2f} s")
     for b in backends:
-        score_candidates(scenes[0][1], anchors[:64], interval, backend=b)  # warm-up
+        score_candidates(scenes[0][1], warm, interval, backend=b)  # warm-up
     mirrored = anchors * np.array([1.0, -1.0, -1.0])
     sets = [(len(anchors), anchors), (2 * len(anchors), np.concatenate([anchors, mirrored]))]
     summary = {}
