@@ -37,6 +37,7 @@ BENCH_VOCAB_ARG := $(if $(BENCH_VOCAB),--vocabulary $(BENCH_VOCAB))
 
 bench: $(STAMP)
 	$(VENV)/bin/drivedpo bench score --scenes-json $(BENCH_SCENES_JSON) $(BENCH_VOCAB_ARG)
+	$(VENV)/bin/drivedpo bench epdms --scenes-json tests/fixtures/navsim_v2/scenes --repeat 1 $(BENCH_VOCAB_ARG)
 	$(VENV)/bin/drivedpo bench cache $(BENCH_VOCAB_ARG)
 	$(VENV)/bin/drivedpo bench agent
 

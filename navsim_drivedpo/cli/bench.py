@@ -1,4 +1,4 @@
-"""``drivedpo bench score|cache|agent``: benchmarks (``make bench``); every input is an argument.
+"""``drivedpo bench score|epdms|cache|agent``: benchmarks (``make bench``); every input is an argument.
 
 ``drivedpo bench ...`` runs on one core: :func:`navsim_drivedpo.cli.main.main` sets the BLAS thread variables
 before numpy loads.
@@ -26,6 +26,13 @@ def _cmd_score(a) -> int:
         navsim_timing=a.navsim_timing,
         navsim_sample=a.navsim_sample,
     )
+
+
+def _cmd_epdms(a) -> int:
+    from ..bench.epdms import bench_epdms
+
+    bench_epdms(a.vocabulary, scenes_json=a.scenes_json, repeat=a.repeat, synthetic=a.synthetic)
+    return OK
 
 
 def _cmd_cache(a) -> int:
@@ -67,6 +74,18 @@ def register(sub) -> None:
     )
     s.add_argument("--navsim-sample", type=int, default=100, help="candidates timed one by one in NAVSIM")
     s.set_defaults(func=_cmd_score)
+    e = b.add_parser("epdms", help="NAVSIM v2 EPDMS vs v1.1 PDMS scoring of every anchor, side by side (one core)")
+    e.add_argument("--vocabulary", "--anchors", dest="vocabulary", default=None, metavar="FILE", help=_VOCAB_HELP)
+    e.add_argument(
+        "--scenes-json",
+        default=None,
+        metavar="DIR",
+        help="pdm-scene/1 JSON scenes with navsim_v2 blocks (make bench: tests/fixtures/navsim_v2/scenes); "
+        "default: synthetic scenes",
+    )
+    e.add_argument("--repeat", type=int, default=3)
+    e.add_argument("--synthetic", type=int, default=6, help="synthetic scenes when no --scenes-json (default 6)")
+    e.set_defaults(func=_cmd_epdms)
     c = b.add_parser("cache", help="PDMS cache build throughput with 1 and 2 workers (real scorer)")
     c.add_argument("--vocabulary", "--anchors", dest="vocabulary", default=None, metavar="FILE", help=_VOCAB_HELP)
     c.add_argument("--scenes", type=int, default=12, help="synthetic scenes (default 12)")

@@ -1,0 +1,99 @@
+"""``drivedpo bench epdms``: NAVSIM v2 EPDMS scoring of every anchor against v1.1 PDMS, side by side in one run.
+
+Per scene, the same vocabulary is scored with the v1.1 scorer (``scoring.score_candidates``) and the v2 one
+(``scoring.v2.score_candidates_v2``: one stage, log replay, human filter), alternating the two ``repeat`` times
+so both see the same machine load; printed: CPU seconds per scene (process time, one core) of each, their
+ratio (target: v2 within 1.5x of v1.1, issue 16), and the navtrain projection (103k scenes) in core-hours.
+Scenes: the v2 fixture scenes (``pdm-scene/1`` JSON with ``navsim_v2`` blocks: traffic lights, ego history, the
+human trajectory), or synthetic ones when no folder is given.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import statistics
+import time
+from typing import List, Optional
+
+import numpy as np
+
+NAVTRAIN_SCENES = 103_288
+TARGET_RATIO = 1.5
+
+
+def _scenes(scenes_json: Optional[str], n_synthetic: int) -> List[tuple]:
+    if scenes_json:
+        from ..scenes.scene_json import load_scene_json
+
+        files = sorted(glob.glob(os.path.join(scenes_json, "*.json")))
+        if not files:
+            raise FileNotFoundError(f"--scenes-json: no *.json in {scenes_json}")
+        return [(os.path.basename(f)[:-5], load_scene_json(f)) for f in files]
+    import tempfile
+
+    from ..scenes.io import list_scene_files, load_scene
+    from ..synthetic.generator import generate_suite
+
+    d = tempfile.mkdtemp(prefix="bench_epdms_")
+    generate_suite(d, n_synthetic, seed=0, progress=False)
+    out = []
+    for f in list_scene_files(d):
+        m = load_scene(f, with_sensors=False).metric
+        out.append((f"{m.family}:{m.token[:6]}", m))
+    return out
+
+
+def bench_epdms(
+    vocabulary: Optional[str] = None,
+    scenes_json: Optional[str] = None,
+    repeat: int = 3,
+    synthetic: int = 6,
+    backend: Optional[str] = None,
+) -> dict:
+    """Run the benchmark, print one line per scene and the summary; return the figures."""
+    from ..anchors.vocabulary import interval_of, load_vocabulary
+    from ..scoring import score_candidates
+    from ..scoring.v2 import score_candidates_v2
+    from ..simulation.backend import resolve_backend
+
+    if vocabulary is None:
+        from ..anchors.vocabulary import default_vocabulary_path
+
+        vocabulary = default_vocabulary_path()
+    vocab = np.asarray(load_vocabulary(vocabulary), np.float64)
+    dt = interval_of(vocab)
+    backend = resolve_backend(backend)
+    scenes = _scenes(scenes_json, synthetic)
+    print(
+        f"bench epdms: {len(vocab)} anchors ({vocabulary}), backend {backend}, {len(scenes)} scenes, {repeat} repeats"
+    )
+    rows = []
+    for name, scene in scenes:
+        score_candidates(scene, vocab[:64], dt, backend=backend)  # kernels loaded, caches warm
+        score_candidates_v2(scene, vocab[:64], dt, backend=backend)
+        t1, t2 = [], []
+        for _ in range(max(1, repeat)):
+            t = time.process_time()
+            score_candidates(scene, vocab, dt, backend=backend)
+            t1.append(time.process_time() - t)
+            t = time.process_time()
+            score_candidates_v2(scene, vocab, dt, backend=backend)
+            t2.append(time.process_time() - t)
+        a, b = statistics.median(t1), statistics.median(t2)
+        rows.append((name, a, b))
+        print(f"  {name:<40} v1.1 {a:.3f} s   v2 {b:.3f} s   v2 / v1.1 {b / a:.2f}")
+    v1 = float(np.mean([r[1] for r in rows]))
+    v2 = float(np.mean([r[2] for r in rows]))
+    ratio = v2 / v1
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"mean CPU s per scene: v1.1 {v1:.3f}, v2 {v2:.3f}; ratio {ratio:.2f} (target <= {TARGET_RATIO}: "
+        f"{'met' if ratio <= TARGET_RATIO else 'NOT met'}); per-scene ratios "
+        f"{min(r[2] / r[1] for r in rows):.2f}-{max(r[2] / r[1] for r in rows):.2f}"
+    )
+    print(
+        f"navtrain projection ({NAVTRAIN_SCENES:,} scenes x {len(vocab)} anchors): v1.1 "
+        f"{v1 * NAVTRAIN_SCENES / 3600:.1f} core-h, v2 {v2 * NAVTRAIN_SCENES / 3600:.1f} core-h (load {load:.1f})"
+    )
+    return {"v1_1": v1, "v2": v2, "ratio": ratio, "rows": rows, "load": load}
