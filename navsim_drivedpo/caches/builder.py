@@ -579,8 +579,8 @@ def _default_start_method() -> str:
 #: thread-count variables of the BLAS / OpenMP runtimes, set to 1 for the pool's workers (unless already set)
 WORKER_BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 #: forkserver preload for our scorer: the server imports it once (scorer, numba kernels loaded by a warm-up)
-#: and every worker is forked with them in memory (see :mod:`..scoring.preload`)
-SCORER_PRELOAD = "navsim_drivedpo.scoring.preload"
+#: and every worker is forked with them in memory (see :mod:`.preload`)
+SCORER_PRELOAD = "navsim_drivedpo.caches.preload"
 
 
 def _preloads_scorer(scorer_spec: Any) -> bool:

@@ -1,11 +1,12 @@
 """Importing this module loads the scorer and its compiled kernels (a warm-up scoring of a small synthetic
 scene), once, in the importing process.
 
-``cache build --workers N`` names it in the forkserver's preload list (:func:`..caches.builder._run_pool`):
-the server imports it once, and every worker is forked from the server with numpy, shapely, numba and the
-kernels already in memory, instead of each worker importing them and loading ~20 kernels from numba's disk
-cache on its first scene (~0.7 s of CPU per worker, measured). Without numba the warm-up runs the numpy path
-(imports only). Nothing else imports it.
+It lives in ``caches`` (layer 7) because the warm-up scene comes from ``synthetic`` (layer 6), which ``scoring``
+(layer 4) may not import. ``cache build --workers N`` names it in the forkserver's preload list
+(:func:`.builder._run_pool`): the server imports it once, and every worker is forked from the server with numpy,
+shapely, numba and the kernels already in memory, instead of each worker importing them and loading ~20 kernels
+from numba's disk cache on its first scene (~0.7 s of CPU per worker, measured). Without numba the warm-up runs
+the numpy path (imports only). Nothing else imports it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ def warm_up() -> float:
     import time
 
     from ..synthetic import generator
-    from .pdm_scorer import score_candidates
+    from ..scoring.pdm_scorer import score_candidates
 
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
