@@ -45,6 +45,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import pandas as pd
 
+from ..scoring.metric_sets import V2 as _V2
 from .common import SceneEntry, atomic_write_text, select_scenes
 
 __all__ = [
@@ -92,19 +93,10 @@ _FROM_SCORER = {
     "driving_direction_compliance": "ddc",
     "score": "score",
 }
-#: NAVSIM v2 ``PDMResults`` columns + EC and score, in ``run_pdm_score_one_stage.py``'s order
-METRIC_COLUMNS_V2 = [
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "two_frame_extended_comfort",
-    "score",
-]
+#: NAVSIM v2 ``PDMResults`` columns + EC and score, in ``run_pdm_score_one_stage.py``'s order (the PDMResults
+#: field order: the multiplicative metrics NC, DAC, DDC, TLC, then EP, TTC, LK, HC)
+_V2_RESULTS_ORDER = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
+METRIC_COLUMNS_V2 = [_V2.navsim_names[m] for m in _V2_RESULTS_ORDER] + [_V2.optional["ec"], "score"]
 NAVSIM_COLUMNS_V2 = ["token", "valid"] + METRIC_COLUMNS_V2
 SHORT_NAMES_V2 = {
     **SHORT_NAMES,
@@ -114,19 +106,8 @@ SHORT_NAMES_V2 = {
     "two_frame_extended_comfort": "EC",
     "score": "EPDMS",
 }
-_FROM_SCORER_V2 = {c: {"two_frame_extended_comfort": "ec"}.get(c, c) for c in METRIC_COLUMNS_V2}
-_FROM_SCORER_V2.update(
-    {
-        "no_at_fault_collisions": "nc",
-        "drivable_area_compliance": "dac",
-        "driving_direction_compliance": "ddc",
-        "traffic_light_compliance": "tlc",
-        "ego_progress": "ep",
-        "time_to_collision_within_bound": "ttc",
-        "lane_keeping": "lk",
-        "history_comfort": "hc",
-    }
-)
+_FROM_SCORER_V2 = {_V2.navsim_names[m]: m for m in _V2_RESULTS_ORDER}
+_FROM_SCORER_V2.update({_V2.optional["ec"]: "ec", "score": "score"})
 
 
 @dataclass(frozen=True)

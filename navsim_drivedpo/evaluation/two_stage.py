@@ -23,21 +23,14 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import pandas as pd
 
+from ..scoring.metric_sets import V2 as _V2
 from ..scoring.v2.comfort_v2 import two_frame_extended_comfort
 
 Mapping = Dict[Tuple[str, str], List[Tuple[str, str]]]
 SIGMA_SQUARED = 0.1
 EC_INDEX = 4  # WeightedMetricIndex.TWO_FRAME_EXTENDED_COMFORT
-METRIC_COLUMNS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-)
+#: the eight PDMResults metric columns of NAVSIM v2 (scoring/metric_sets.py, the one home of the names)
+METRIC_COLUMNS = tuple(_V2.navsim_names[m] for m in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc"))
 SUMMARY_TOKENS = ("extended_pdm_score_stage_one", "extended_pdm_score_stage_two", "extended_pdm_score_combined")
 
 
