@@ -5,18 +5,98 @@ accelerations are those of the box centre (rear-axle acceleration + d * (omega^2
 as NAVSIM's ``get_acceleration_shifted`` writes it), smoothed with a window of 8 (not the whole series);
 the jerks use a window of 15 for the derivative. EC compares four features of two overlapping series by
 their RMS difference. Both reuse the exact Savitzky-Golay matrices of scoring/comfort.py.
+
+Backend "numba": the filters are summed over their windows only (kernels_v2.sg_round8 / sg_within) and each
+value is used only where every sum within a rigorous error bound of it rounds / compares the same; the other
+rows (near a rounding or bound boundary, typically none to a few per cent) go through the numpy form.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ...common.vehicle import REAR_AXLE_TO_CENTER
-from ..comfort import JERK, LAT_ACC, LON_ACC, LON_JERK, YAW_ACC, YAW_RATE, _phase_unwrap, _sg, _within
+from ..comfort import JERK, LAT_ACC, LON_ACC, LON_JERK, YAW_ACC, YAW_RATE, _filter_matrix, _phase_unwrap, _sg, _within
 
 #: EC thresholds (inclusive): RMS differences of acceleration, jerk, yaw rate, yaw acceleration
 EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL = 0.7, 0.5, 0.1, 0.1
 INTERVAL_S = 0.1
+#: compiled band sums: a value counts as certain when everything within SG_TOL * sum |x_j F_jk| of it rounds
+#: and compares the same (any summation order of n <= 64 products errs by less than 7.2e-15 times that sum)
+SG_TOL = 2e-14
+
+
+@lru_cache(maxsize=64)
+def _band_filter(n: int, window: int, polyorder: int, deriv: int, delta: float):
+    """The filter matrix of scoring.comfort._sg as band data: (n, n) transposed matrix, and per output the
+    row range [lo, hi) of its non-zero coefficients."""
+    F = _filter_matrix(n, window, polyorder, deriv, float(delta))
+    nz = F != 0.0
+    lo = nz.argmax(axis=0)
+    hi = n - nz[::-1].argmax(axis=0)
+    empty = ~nz.any(axis=0)
+    lo[empty], hi[empty] = 0, 0
+    return np.ascontiguousarray(F.T), lo.astype(np.int64), hi.astype(np.int64)
+
+
+@lru_cache(maxsize=64)
+def _padded_band(n: int, window: int, polyorder: int, deriv: int, delta: float):
+    """The band of :func:`_band_filter` padded to one width W: (W, n) coefficients B[m, k] = F[start_k + m, k]
+    (zero outside the band), the starts (n,), the column sums of |F| (n,) and [k0, k1, off]: the outputs
+    k0..k1-1 start at input k + off."""
+    ft, lo, hi = _band_filter(n, window, polyorder, deriv, delta)
+    W = int((hi - lo).max()) if n else 0
+    start = np.minimum(lo, n - W).astype(np.int64)
+    B = np.zeros((W, n))
+    for k in range(n):
+        for m in range(W):
+            j = start[k] + m
+            if lo[k] <= j < hi[k]:
+                B[m, k] = ft[k, j]
+    rel = start - np.arange(n)  # the longest run of outputs whose band starts at k + off
+    best = (0, 0, 0)
+    k = 0
+    while k < n:
+        e = k
+        while e < n and rel[e] == rel[k]:
+            e += 1
+        if e - k > best[1] - best[0]:
+            best = (k, e, int(rel[k]))
+        k = e
+    return B, start, np.abs(ft).sum(axis=1), np.array(best, dtype=np.int64)
+
+
+def _fast_within(x: np.ndarray, window, polyorder, deriv, delta, lo, hi) -> np.ndarray:
+    """(R,) int8 of kernels_v2.sg_within: 1 / 0 certain pass / fail of lo < R8(SG(x)) < hi, 2 uncertain."""
+    from .kernels_v2 import sg_within
+
+    band = _band_filter(x.shape[1], window, polyorder, deriv, delta)
+    return sg_within(np.ascontiguousarray(x), *band, lo, hi, SG_TOL)
+
+
+def _fast_round8(x: np.ndarray, window, polyorder, deriv, delta):
+    """(R8(SG(x)), uncertain rows) of kernels_v2.sg_round8."""
+    from .kernels_v2 import sg_round8
+
+    return sg_round8(np.ascontiguousarray(x), *_band_filter(x.shape[1], window, polyorder, deriv, delta), SG_TOL)
+
+
+def _fast_jerk_within(acc: np.ndarray, dx: float, lim: float) -> np.ndarray:
+    """:func:`_fast_within` of the jerk R8(SG(R8(SG(acc; 8, 2)); 15, 2, 1, dx)) in (-lim, lim)."""
+    smooth, amb = _fast_round8(acc, 8, 2, 0, 1.0)
+    st = _fast_within(smooth, 15, 2, 1, dx, -lim, lim)
+    st[amb] = 2
+    return st
+
+
+def _fast_feature(x: np.ndarray, exact, window, polyorder, deriv, delta) -> np.ndarray:
+    """R8(SG(x)) rows, the uncertain ones recomputed by ``exact`` (the numpy form) on those rows."""
+    out, amb = _fast_round8(x, window, polyorder, deriv, delta)
+    if amb.any():
+        out[amb] = exact(x[amb])
+    return out
 
 
 def _time_delta(n_time: int) -> float:
@@ -81,11 +161,14 @@ def history_comfort_checks(history: np.ndarray, states: np.ndarray) -> np.ndarra
     return _checks(*chans)
 
 
-def history_comfortable(history: np.ndarray, states: np.ndarray) -> np.ndarray:
+def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """(P,) bool: all six checks of :func:`history_comfort_checks` pass. Each check is evaluated only on the
-    rows that passed the previous ones (every check is row-wise, so the answer is the same)."""
+    rows that passed the previous ones (every check is row-wise, so the answer is the same); backend "numba"
+    decides each check with the compiled band sums where they are certain (module docstring)."""
     P, T = states.shape[:2]
     H = len(history)
+    if backend == "numba" and P:
+        return _history_comfortable_compiled(history, states)
     heading, ax, ay, w, al = (
         np.concatenate([np.broadcast_to(history[:, c], (P, H)), states[..., c]], axis=1) for c in CHANNELS
     )
@@ -100,12 +183,54 @@ def history_comfortable(history: np.ndarray, states: np.ndarray) -> np.ndarray:
         lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 3, 2, dx), 8), -YAW_ACC, YAW_ACC),
         lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 2, 1, dx), 8), -YAW_RATE, YAW_RATE),
     )
-    for check in steps:
+    if backend == "numba_steps":  # the compiled band sums check by check (kept for the tests)
+        fast = (
+            lambda r: _fast_within(cax[r], 8, 2, 0, 1.0, *LON_ACC),
+            lambda r: _fast_within(cay[r], 8, 2, 0, 1.0, -LAT_ACC, LAT_ACC),
+            lambda r: _fast_jerk_within(np.hypot(ax[r], ay[r]), dx, JERK),
+            lambda r: _fast_jerk_within(cax[r], dx, LON_JERK),
+            lambda r: _fast_within(_phase_unwrap(heading[r]), 5, 3, 2, dx, -YAW_ACC, YAW_ACC),
+            lambda r: _fast_within(_phase_unwrap(heading[r]), 5, 2, 1, dx, -YAW_RATE, YAW_RATE),
+        )
+        for quick, check in zip(fast, steps):
+            if len(alive) == 0:
+                break
+            st = quick(alive)
+            unsure = np.flatnonzero(st == 2)
+            if len(unsure):
+                st[unsure] = check(alive[unsure])
+            alive = alive[st == 1]
+    for check in steps if backend != "numba_steps" else ():
         if len(alive) == 0:
             break
         alive = alive[check(alive)]
     ok = np.zeros(P, dtype=bool)
     ok[alive] = True
+    return ok
+
+
+def _history_comfortable_compiled(history: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """:func:`history_comfortable` by kernels_v2.history_comfort_status, the uncertain rows by the numpy form."""
+    from .kernels_v2 import history_comfort_status
+
+    n = len(history) + states.shape[1]
+    dx = _time_delta(n)
+    bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
+    st = history_comfort_status(
+        np.ascontiguousarray(history, dtype=np.float64),
+        np.ascontiguousarray(states, dtype=np.float64),
+        REAR_AXLE_TO_CENTER,
+        _padded_band(n, 8, 2, 0, 1.0),
+        _padded_band(n, 15, 2, 1, dx),
+        _padded_band(n, 5, 3, 2, dx),
+        _padded_band(n, 5, 2, 1, dx),
+        bounds,
+        SG_TOL,
+    )
+    ok = st == 1
+    unsure = np.flatnonzero(st == 2)
+    if len(unsure):
+        ok[unsure] = history_comfortable(history, states[unsure])
     return ok
 
 
@@ -123,10 +248,12 @@ def _rms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(x**2, axis=1))
 
 
-def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overlap_start: int) -> np.ndarray:
+def two_frame_extended_comfort(
+    current: np.ndarray, previous: np.ndarray, overlap_start: int, backend: str = "numpy"
+) -> np.ndarray:
     """EC of (P, 41, 11) current simulated states against one (41, 11) previous-frame series: the states
     ``current[:, :-k]`` and ``previous[k:]`` (k = ``overlap_start``) cover the same absolute times.
-    Returns (P,) float 1.0 / 0.0."""
+    Returns (P,) float 1.0 / 0.0. Backend "numba": the same features, compiled where certain."""
     k = int(overlap_start)
     if not 0 < k < current.shape[1]:
         raise ValueError(f"two-frame extended comfort: overlap start {k} steps (frame gap / 0.1 s) out of range")
@@ -139,6 +266,8 @@ def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overla
     mag = np.hypot(cur[..., 5], cur[..., 6])
     heading = np.ascontiguousarray(cur[..., 2])
     alive = np.arange(len(cur))
+    if backend == "numba":
+        return _ec_compiled(mag, heading, dx, (p_acc, p_jerk, p_rate, p_yacc))
     # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
     alive = alive[_rms(np.round(_sg(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
     if len(alive):
@@ -151,5 +280,29 @@ def two_frame_extended_comfort(current: np.ndarray, previous: np.ndarray, overla
     if len(alive):
         alive = alive[_rms(_jerk(mag[alive], dx) - p_jerk) <= EC_JERK]
     ok = np.zeros(len(cur), dtype=bool)
+    ok[alive] = True
+    return ok.astype(np.float64)
+
+
+def _ec_compiled(mag: np.ndarray, heading: np.ndarray, dx: float, prev) -> np.ndarray:
+    """:func:`two_frame_extended_comfort`'s four criteria with the features of kernels_v2.sg_round8 (rows whose
+    rounding is uncertain recomputed with the numpy form); the RMS differences are numpy's, on the same values."""
+    p_acc, p_jerk, p_rate, p_yacc = prev
+    alive = np.arange(len(mag))
+    acc = _fast_feature(mag, lambda x: np.round(_sg(x, 8, 2), 8), 8, 2, 0, 1.0)
+    alive = alive[_rms(acc - p_acc) <= EC_ACCELERATION]
+    if len(alive):
+        uh = _phase_unwrap(heading[alive])
+        rate = _fast_feature(uh, lambda x: np.round(_sg(x, 5, 2, 1, dx), 8), 5, 2, 1, dx)
+        keep = _rms(rate - p_rate) <= EC_YAW_RATE
+        alive, uh = alive[keep], uh[keep]
+    if len(alive):
+        yacc = _fast_feature(uh, lambda x: np.round(_sg(x, 5, 2, 2, dx), 8), 5, 2, 2, dx)
+        alive = alive[_rms(yacc - p_yacc) <= EC_YAW_ACCEL]
+    if len(alive):
+        # the jerk's inner smoothing R8(SG(mag; 8, 2)) is ``acc`` itself
+        jerk = _fast_feature(acc[alive], lambda x: np.round(_sg(x, 15, 2, 1, dx), 8), 15, 2, 1, dx)
+        alive = alive[_rms(jerk - p_jerk) <= EC_JERK]
+    ok = np.zeros(len(mag), dtype=bool)
     ok[alive] = True
     return ok.astype(np.float64)

@@ -211,12 +211,62 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
 
 
 TLC_BLOCK = 5  # steps tested together (proposals that already failed are dropped between blocks)
+TLC_SEPARATION = 1e-6  # m: a box this far from a red polygon's convex hull (on some axis) cannot touch it
+
+
+def _hull_axes(poly) -> Optional[tuple]:
+    """The convex hull of ``poly`` for :func:`_boxes_separated`: an origin (the hull's first vertex), the hull's
+    vertices relative to it, its edge normals and the hull's projections on them; None for a degenerate hull."""
+    hull = shapely.convex_hull(poly)
+    if not isinstance(hull, shapely.Polygon) or hull.is_empty:
+        return None
+    xy = np.asarray(hull.exterior.coords)[:-1]
+    o = xy[0].copy()
+    rel = xy - o
+    edge = np.roll(rel, -1, axis=0) - rel
+    normals = np.stack([-edge[:, 1], edge[:, 0]], axis=1)
+    proj = rel @ normals.T  # (V, K)
+    return float(o[0]), float(o[1]), rel, normals, proj.min(axis=0), proj.max(axis=0)
+
+
+def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray:
+    """(N,) bool: box ``quads[i]`` (4, 2) provably disjoint from the polygon of ``axes`` (:func:`_hull_axes`),
+    by a separating axis with a gap above TLC_SEPARATION (far above the rounding of these dot products, so
+    shapely's exact ``intersects`` says False for every such pair)."""
+    ox, oy, rel, normals, nmin, nmax = axes
+    if backend == "numba":
+        from .kernels_v2 import boxes_separated
+
+        return boxes_separated(
+            np.ascontiguousarray(quads),
+            ox,
+            oy,
+            np.ascontiguousarray(rel[:, 0]),
+            np.ascontiguousarray(rel[:, 1]),
+            np.ascontiguousarray(normals[:, 0]),
+            np.ascontiguousarray(normals[:, 1]),
+            nmin,
+            nmax,
+            TLC_SEPARATION,
+        )
+    q = quads - np.array([ox, oy])
+    pq = q @ normals.T  # (N, 4, K)
+    m = TLC_SEPARATION * np.hypot(normals[:, 0], normals[:, 1])
+    sep = ((pq.min(axis=1) > nmax + m) | (pq.max(axis=1) < nmin - m)).any(axis=1)
+    e = q[:, 1:3] - q[:, 0:2]  # the quad's first two edges
+    ax = np.stack([-e[..., 1], e[..., 0]], axis=-1)  # (N, 2, 2) their normals
+    pb = np.einsum("nck,nak->nac", q, ax)  # (N, 2, 4)
+    ph = np.einsum("vk,nak->nav", rel, ax)  # (N, 2, V)
+    m2 = TLC_SEPARATION * np.hypot(ax[..., 0], ax[..., 1])
+    sep |= ((pb.min(axis=2) > ph.max(axis=2) + m2) | (pb.max(axis=2) < ph.min(axis=2) - m2)).any(axis=1)
+    return sep
 
 
 def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """(P,) TLC: 0 once the ego box intersects (touching counts) a red-light polygon of the same step.
 
     In blocks of steps, for the proposals still compliant: a bounding-circle test against the polygon's box,
+    a separating axis between the box and the polygon's convex hull with a gap of TLC_SEPARATION (no hit),
     then a box corner strictly inside the polygon decides a hit; the remaining pairs go to shapely
     ``intersects``. Only whether some step hits matters, so the order of the tests does not."""
     P = coords.shape[0]
@@ -225,25 +275,40 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.nda
     for i, steps in v2ctx.red.items():
         poly = v2ctx.ctx.polygons[i]
         b = v2ctx.ctx.poly_bounds[i]
+        axes = _hull_axes(poly) if TLC_SEPARATION > 0 else None
+        compiled = None
+        if backend == "numba" and axes is not None:
+            from .kernels_v2 import tlc_pairs as compiled
+
+            hull_xy = (np.ascontiguousarray(axes[2][:, 0]), np.ascontiguousarray(axes[2][:, 1]))
+            hull_xy += (np.ascontiguousarray(axes[3][:, 0]), np.ascontiguousarray(axes[3][:, 1]))
         for lo in range(0, len(steps), TLC_BLOCK):
             st = steps[lo : lo + TLC_BLOCK]
             alive = np.flatnonzero(tlc > 0.0)
             if len(alive) == 0:
                 return tlc
-            cen = coords[alive[:, None], st[None, :], 4]  # (A, S, 2), gathers only those steps
-            cx, cy = cen[..., 0], cen[..., 1]
-            near = (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r)
-            pi, ti = np.nonzero(near)
-            if len(pi) == 0:
-                continue
-            p, t = alive[pi], st[ti]
-            quads = coords[p, t, :4]
-            lo_, hi_ = quads.min(axis=1), quads.max(axis=1)  # the box's own bounds: disjoint bounds cannot touch
-            keep = (lo_[:, 0] <= b[2]) & (hi_[:, 0] >= b[0]) & (lo_[:, 1] <= b[3]) & (hi_[:, 1] >= b[1])
-            if not keep.all():
-                p, t, quads = p[keep], t[keep], quads[keep]
+            if compiled is not None:  # the same three filters, compiled, one pass without temporaries
+                p, t = compiled(coords, alive, st, b, r, *axes[:2], *hull_xy, *axes[4:], TLC_SEPARATION)
                 if len(p) == 0:
                     continue
+                quads = coords[p, t, :4]
+            else:
+                cen = coords[alive[:, None], st[None, :], 4]  # (A, S, 2), gathers only those steps
+                cx, cy = cen[..., 0], cen[..., 1]
+                near = (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r)
+                pi, ti = np.nonzero(near)
+                if len(pi) == 0:
+                    continue
+                p, t = alive[pi], st[ti]
+                quads = coords[p, t, :4]
+                lo_, hi_ = quads.min(axis=1), quads.max(axis=1)  # the box's own bounds: disjoint ones cannot touch
+                keep = (lo_[:, 0] <= b[2]) & (hi_[:, 0] >= b[0]) & (lo_[:, 1] <= b[3]) & (hi_[:, 1] >= b[1])
+                if axes is not None and keep.any():
+                    keep[keep] = ~_boxes_separated(quads[keep], axes, backend)
+                if not keep.all():
+                    p, t, quads = p[keep], t[keep], quads[keep]
+                    if len(p) == 0:
+                        continue
             qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
             if backend == "numba" and v2ctx.ctx._raster is not None:  # the scene's raster: exact contains_xy bits
                 words = v2ctx.ctx._raster.membership(qx, qy, backend="numba")[:, i // 64]
@@ -294,10 +359,10 @@ def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray
     return np.where(fail, 0.0, 1.0)
 
 
-def _history_comfort(history: Optional[np.ndarray], states: np.ndarray) -> np.ndarray:
+def _history_comfort(history: Optional[np.ndarray], states: np.ndarray, backend: str = "numpy") -> np.ndarray:
     if history is None:
         return np.ones(len(states))
-    return history_comfortable(history, states).astype(np.float64)
+    return history_comfortable(history, states, backend).astype(np.float64)
 
 
 def proposal_metrics_v2(
@@ -317,14 +382,9 @@ def proposal_metrics_v2(
     in_inter = _in_intersection(ctx, coords[:, :, 4])
     ddc = _ddc(coords, oncoming & ~in_inter, backend)  # v1.1's DDC with intersection steps not counted
     n = TTC_LAST_STEP + 1
+    # views of the first 32 steps, no copies (the compiled contact search reads strided arrays as well)
     ttc = time_to_collision(
-        ctx,
-        np.ascontiguousarray(states[:, :n]),
-        np.ascontiguousarray(coords[:, :n]),
-        np.ascontiguousarray(multiple[:, :n]),
-        np.ascontiguousarray(non_drivable[:, :n]),
-        backend,
-        (np.ascontiguousarray(cos[:, :n]), np.ascontiguousarray(sin[:, :n])),
+        ctx, states[:, :n], coords[:, :n], multiple[:, :n], non_drivable[:, :n], backend, (cos[:, :n], sin[:, :n])
     )
     return {
         "nc": nc,
@@ -333,7 +393,7 @@ def proposal_metrics_v2(
         "tlc": _tlc(v2ctx, coords, backend),
         "ttc": ttc,
         "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter, backend),
-        "hc": _history_comfort(v2ctx.history if with_history else None, states),
+        "hc": _history_comfort(v2ctx.history if with_history else None, states, backend),
         "progress_raw": _progress(ctx, coords, backend),
         "states": states,
     }
@@ -411,7 +471,7 @@ def score_candidates_v2(
         poses = candidates_to_global_states(arr[lo : lo + MAX_CHUNK], float(interval_s), rear, start_us, backend)
         part = proposal_metrics_v2(v2ctx, poses, backend)
         if ec_gap is not None:
-            ec_parts.append(two_frame_extended_comfort(part["states"], prev_states, ec_gap))
+            ec_parts.append(two_frame_extended_comfort(part["states"], prev_states, ec_gap, backend))
         if not return_states:
             part["states"] = part["states"][:, :0]
         parts.append(part)

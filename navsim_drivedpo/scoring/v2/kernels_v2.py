@@ -108,3 +108,309 @@ def lane_deviation_flags_grid(px, py, lx, ly, limit, amb, x0, y0, cell, nx, ny, 
         elif best <= hi:
             out[i] = 2
     return out
+
+
+@njit(inline="always")
+def _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
+    for k in range(nx.shape[0]):
+        lo = np.inf
+        hi = -np.inf
+        for c in range(4):
+            v = qx[c] * nx[k] + qy[c] * ny[k]
+            lo = min(lo, v)
+            hi = max(hi, v)
+        m = margin * math.hypot(nx[k], ny[k])
+        if lo > nmax[k] + m or hi < nmin[k] - m:
+            return True
+    for e in range(2):
+        ax = -(qy[e + 1] - qy[e])
+        ay = qx[e + 1] - qx[e]
+        lo = np.inf
+        hi = -np.inf
+        for c in range(4):
+            v = qx[c] * ax + qy[c] * ay
+            lo = min(lo, v)
+            hi = max(hi, v)
+        plo = np.inf
+        phi = -np.inf
+        for j in range(hx.shape[0]):
+            v = hx[j] * ax + hy[j] * ay
+            plo = min(plo, v)
+            phi = max(phi, v)
+        m = margin * math.hypot(ax, ay)
+        if lo > phi + m or hi < plo - m:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nmin, nmax, margin):
+    """The (proposal, step) pairs of ``alive`` x ``steps`` that the v2 TLC must still test against one red
+    polygon: box centre within ``radius`` (the box's circumradius and more) of the polygon's bounding box, and
+    of each hull edge line's outer side, the box's own bounds overlapping it (touching counts) and no separating
+    axis (:func:`boxes_separated`). Returns (proposal, step) index arrays,
+    proposals in ``alive`` order, steps in ``steps`` order, as numpy's ``nonzero`` of the (A, S) mask."""
+    na, ns = alive.shape[0], steps.shape[0]
+    op = np.empty(na * ns, dtype=np.int64)
+    ot = np.empty(na * ns, dtype=np.int64)
+    qx = np.empty(4)
+    qy = np.empty(4)
+    n = 0
+    for a in range(na):
+        p = alive[a]
+        for s in range(ns):
+            t = steps[s]
+            cx, cy = coords[p, t, 4, 0], coords[p, t, 4, 1]
+            if not (cx >= bounds[0] - radius and cx <= bounds[2] + radius):
+                continue
+            if not (cy >= bounds[1] - radius and cy <= bounds[3] + radius):
+                continue
+            far = False  # the box's bounding circle beyond a hull edge (cheaper than the corners)
+            for k in range(nx.shape[0]):
+                v = (cx - ox) * nx[k] + (cy - oy) * ny[k]
+                m = (radius + margin) * math.hypot(nx[k], ny[k])
+                if v - m > nmax[k] or v + m < nmin[k]:
+                    far = True
+                    break
+            if far:
+                continue
+            x0 = min(min(coords[p, t, 0, 0], coords[p, t, 1, 0]), min(coords[p, t, 2, 0], coords[p, t, 3, 0]))
+            x1 = max(max(coords[p, t, 0, 0], coords[p, t, 1, 0]), max(coords[p, t, 2, 0], coords[p, t, 3, 0]))
+            y0 = min(min(coords[p, t, 0, 1], coords[p, t, 1, 1]), min(coords[p, t, 2, 1], coords[p, t, 3, 1]))
+            y1 = max(max(coords[p, t, 0, 1], coords[p, t, 1, 1]), max(coords[p, t, 2, 1], coords[p, t, 3, 1]))
+            if not (x0 <= bounds[2] and x1 >= bounds[0] and y0 <= bounds[3] and y1 >= bounds[1]):
+                continue
+            for c in range(4):
+                qx[c] = coords[p, t, c, 0] - ox
+                qy[c] = coords[p, t, c, 1] - oy
+            if _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
+                continue
+            op[n] = p
+            ot[n] = t
+            n += 1
+    return op[:n], ot[:n]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def boxes_separated(quads, ox, oy, hx, hy, nx, ny, nmin, nmax, margin):
+    """(N,) bool: the quadrilateral ``quads[i]`` (4, 2) provably does not touch the polygon whose convex hull
+    has the vertices (hx, hy) (relative to the origin (ox, oy)) and edge normals (nx, ny) with the hull's
+    projections [nmin, nmax] on them. Separating axes: the normals of the quad's first two edges and the hull's
+    edge normals; a pair counts as separated only with a gap above ``margin`` times the axis length (any axis
+    is a valid proof for any shapes: each lies within the span of its vertices' projections)."""
+    n = quads.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    qx = np.empty(4)
+    qy = np.empty(4)
+    for i in range(n):
+        for c in range(4):
+            qx[c] = quads[i, c, 0] - ox
+            qy[c] = quads[i, c, 1] - oy
+        out[i] = _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin)
+    return out
+
+
+# --- Savitzky-Golay filters as band sums (comfort_v2.py). The numpy path multiplies by the (n, n) filter matrix
+# (BLAS, whose summation order depends on the shapes); here each output sums only its window's non-zero
+# coefficients. Both differ from the exact sum by at most gamma_n * sum |x_j F_jk| (n <= 64: < 7.2e-15 times
+# that sum), so a value whose 8-decimal rounding (or strict bound test) is the same for everything within
+# ``tol * sum |x_j F_jk|`` of it is decided as the numpy path decides it; any other row is flagged ambiguous and
+# the caller decides it with the numpy path.
+@njit(inline="always")
+def _band(x, i, ft, lo, hi, k):
+    s = 0.0
+    a = 0.0
+    for j in range(lo[k], hi[k]):
+        v = x[i, j] * ft[k, j]
+        s += v
+        a += abs(v)
+    return s, a
+
+
+@njit(inline="always")
+def _round8_sure(v, a, tol):
+    """(np.round(v, 8), True) when every value within tol * a of v rounds the same (rint of v * 1e8 away from
+    a half-integer by more than the spread), else (_, False)."""
+    z = v * 1e8
+    f = np.rint(z)
+    e = (tol * a) * 1e8 + abs(z) * 5e-16 + 1e-300
+    return f / 1e8, abs(z - f) < 0.5 - e
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def sg_round8(x, ft, lo, hi, tol):
+    """(R, n) rows of ``x`` filtered with ``ft`` (the filter matrix transposed, output k summing j in
+    [lo[k], hi[k])) and rounded to 8 decimals; (R,) bool: the row's rounding is not certain."""
+    R, n = x.shape[0], ft.shape[0]
+    out = np.empty((R, n))
+    amb = np.zeros(R, dtype=np.bool_)
+    for i in range(R):
+        for k in range(n):
+            v, a = _band(x, i, ft, lo, hi, k)
+            r, ok = _round8_sure(v, a, tol)
+            out[i, k] = r
+            if not ok:
+                amb[i] = True
+    return out, amb
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def sg_within(x, ft, lo, hi, blo, bhi, tol):
+    """(R,) int8 for rows of ``x``: whether lo < round(filtered, 8) < hi holds for every output: 1 yes, 0 no, 2
+    not certain. Stops at the first output that fails for sure."""
+    R, n = x.shape[0], ft.shape[0]
+    out = np.ones(R, dtype=np.int8)
+    for i in range(R):
+        for k in range(n):
+            v, a = _band(x, i, ft, lo, hi, k)
+            d = tol * a + 1e-8 + abs(v) * 5e-16  # round(v, 8) is within 0.5e-8 + |v| 2^-52 of v
+            if v - blo > d and bhi - v > d:
+                continue
+            if v < blo - d or v > bhi + d:
+                out[i] = 0
+                break
+            r, ok = _round8_sure(v, a, tol)
+            if not ok:
+                out[i] = 2
+            elif not (r > blo and r < bhi):
+                out[i] = 0
+                break
+    return out
+
+
+@njit(inline="always")
+def _series_filter(x, B, lo, cs, rng, s, a):
+    """s = the band sums of one series (B (W, n): padded band of each output k, starting at input lo[k]), all
+    outputs at once (independent sums: no dependency chain across taps); a = max |x| * sum_j |F_jk|, a bound of
+    sum_j |x_j F_jk| (NaN for a non-finite series)."""
+    W, n = B.shape[0], B.shape[1]
+    mx = 0.0
+    for j in range(x.shape[0]):
+        v = abs(x[j])
+        if not v <= mx:
+            mx = v
+    for k in range(n):
+        s[k] = 0.0
+    k0, k1, off = rng[0], rng[1], rng[2]  # outputs k0..k1-1 start at input k + off (contiguous: vectorizes)
+    for m in range(W):
+        for k in range(k0):
+            s[k] += x[lo[k] + m] * B[m, k]
+        for k in range(k0, k1):
+            s[k] += x[k + off + m] * B[m, k]
+        for k in range(k1, n):
+            s[k] += x[lo[k] + m] * B[m, k]
+    for k in range(n):
+        a[k] = mx * cs[k]
+
+
+@njit(inline="always")
+def _series_within(x, B, lo, cs, rng, blo, bhi, tol, s, a):
+    """sg_within of one series: 0 fails for sure, 1 passes for sure, 2 not certain."""
+    _series_filter(x, B, lo, cs, rng, s, a)
+    st = 1
+    for k in range(B.shape[1]):
+        v = s[k]
+        d = tol * a[k] + 1e-8 + abs(v) * 5e-16
+        if v - blo > d and bhi - v > d:
+            continue
+        if v < blo - d or v > bhi + d:
+            return 0
+        r, ok = _round8_sure(v, a[k], tol)
+        if not ok:
+            st = 2
+        elif not (r > blo and r < bhi):
+            return 0
+    return st
+
+
+@njit(inline="always")
+def _series_round8(x, B, lo, cs, rng, tol, out, s, a):
+    """out = R8(SG(x)) of one series; False when some rounding is not certain."""
+    _series_filter(x, B, lo, cs, rng, s, a)
+    sure = True
+    for k in range(B.shape[1]):
+        r, ok = _round8_sure(s[k], a[k], tol)
+        out[k] = r
+        sure = sure and ok
+    return sure
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def history_comfort_status(hist, states, d, b8, b15, bya, byr, bounds, tol):
+    """(P,) int8 of comfort_v2.history_comfortable per candidate: 1 all six checks pass for sure, 0 some check
+    fails for sure, 2 not certain. Series: ``hist`` (H, 11) followed by ``states[i]`` (T, 11); the element-wise
+    parts as numpy computes them (box-centre acceleration (a_x + d w^2) + d alpha, hypot, the heading unwrap
+    with its cumulative sum in order), the filters as band sums (each b: padded band (W, n), band start (n,),
+    sum |F_jk| (n,), [k0, k1, off]: outputs k0..k1-1 start at k + off) of the 8-window smoothing, the 15-window
+    jerk derivative, the yaw acceleration and yaw rate filters). ``bounds``: lon acc lo, hi, lat acc, jerk,
+    lon jerk, yaw acc, yaw rate.
+
+    The checks are row-wise and all must pass, so their order is free: lon acc (fails most often), lon jerk
+    (whose inner smoothing is the lon acc filter's own sums, rounded), yaw acc, yaw rate, lat acc (a series of
+    zeros filters to zeros: passes, not computed), jerk (hypot(a_x, 0) = |a_x| exactly); the row stops at the
+    first certain failure."""
+    P, T = states.shape[0], states.shape[1]
+    H = hist.shape[0]
+    n = H + T
+    two_pi = 2.0 * np.pi
+    ax = np.empty(n)
+    ay = np.empty(n)
+    cax = np.empty(n)
+    cay = np.empty(n)
+    mag = np.empty(n)
+    uh = np.empty(n)
+    sm = np.empty(n)
+    s = np.empty(n)
+    a = np.empty(n)
+    out = np.empty(P, dtype=np.int8)
+    for i in range(P):
+        adj = 0.0
+        prev = 0.0
+        lat_zero = True
+        for j in range(n):
+            if j < H:
+                h, a_x, a_y, w, al = hist[j, 2], hist[j, 5], hist[j, 6], hist[j, 9], hist[j, 10]
+            else:
+                t = j - H
+                h, a_x, a_y = states[i, t, 2], states[i, t, 5], states[i, t, 6]
+                w, al = states[i, t, 9], states[i, t, 10]
+            ax[j] = a_x
+            ay[j] = a_y
+            cax[j] = (a_x + d * (w * w)) + d * al
+            cay[j] = (a_y + 0.0 * (w * w)) + 0.0 * al
+            if cay[j] != 0.0:
+                lat_zero = False
+            if j == 0:
+                uh[j] = h - two_pi * 0.0
+            else:
+                r = np.rint((h - prev) / two_pi)
+                adj = adj + r if j > 1 else r
+                uh[j] = h - two_pi * adj
+            prev = h
+        st = _series_within(cax, b8[0], b8[1], b8[2], b8[3], bounds[0], bounds[1], tol, s, a)
+        if st != 0:  # lon jerk: s, a still hold the lon acc sums (a passing row computed every output)
+            sure = True
+            for k in range(n):
+                r, ok = _round8_sure(s[k], a[k], tol)
+                sm[k] = r
+                sure = sure and ok
+            c = _series_within(sm, b15[0], b15[1], b15[2], b15[3], -bounds[4], bounds[4], tol, s, a) if sure else 2
+            st = 0 if c == 0 else max(st, c)
+        if st != 0:
+            c = _series_within(uh, bya[0], bya[1], bya[2], bya[3], -bounds[5], bounds[5], tol, s, a)
+            st = 0 if c == 0 else max(st, c)
+        if st != 0:
+            c = _series_within(uh, byr[0], byr[1], byr[2], byr[3], -bounds[6], bounds[6], tol, s, a)
+            st = 0 if c == 0 else max(st, c)
+        if st != 0 and not lat_zero:
+            c = _series_within(cay, b8[0], b8[1], b8[2], b8[3], -bounds[2], bounds[2], tol, s, a)
+            st = 0 if c == 0 else max(st, c)
+        if st != 0:
+            for j in range(n):
+                mag[j] = abs(ax[j]) if ay[j] == 0.0 else math.hypot(ax[j], ay[j])
+            c = 2
+            if _series_round8(mag, b8[0], b8[1], b8[2], b8[3], tol, sm, s, a):
+                c = _series_within(sm, b15[0], b15[1], b15[2], b15[3], -bounds[3], bounds[3], tol, s, a)
+            st = 0 if c == 0 else max(st, c)
+        out[i] = st
+    return out
