@@ -134,6 +134,7 @@ def test_compiled_extended_comfort_equals_numpy(gap):
     for p in [prev] + own:
         want = two_frame_extended_comfort(states, p, gap)
         assert np.array_equal(two_frame_extended_comfort(states, p, gap, "numba"), want)
+        assert np.array_equal(two_frame_extended_comfort(states, p, gap, "numba_steps"), want)
         mixed += bool(0 < want.sum() < len(want))
     assert mixed
 

@@ -44,8 +44,8 @@ def _band_filter(n: int, window: int, polyorder: int, deriv: int, delta: float):
 @lru_cache(maxsize=64)
 def _padded_band(n: int, window: int, polyorder: int, deriv: int, delta: float):
     """The band of :func:`_band_filter` padded to one width W: (W, n) coefficients B[m, k] = F[start_k + m, k]
-    (zero outside the band), the starts (n,), the column sums of |F| (n,) and [k0, k1, off]: the outputs
-    k0..k1-1 start at input k + off."""
+    (zero outside the band), the starts (n,), the column sums of |F| (n,) and [k0, k1, start of k0]: the
+    outputs k0..k1-1 start at consecutive inputs (indices unsigned, for the compiled loops)."""
     ft, lo, hi = _band_filter(n, window, polyorder, deriv, delta)
     W = int((hi - lo).max()) if n else 0
     start = np.minimum(lo, n - W).astype(np.int64)
@@ -65,7 +65,9 @@ def _padded_band(n: int, window: int, polyorder: int, deriv: int, delta: float):
         if e - k > best[1] - best[0]:
             best = (k, e, int(rel[k]))
         k = e
-    return B, start, np.abs(ft).sum(axis=1), np.array(best, dtype=np.int64)
+    k0, k1, off = best
+    rng = np.array([k0, k1, k0 + off if k1 > k0 else 0], dtype=np.uint64)
+    return B, start.astype(np.uint64), np.abs(ft).sum(axis=1), rng
 
 
 def _fast_within(x: np.ndarray, window, polyorder, deriv, delta, lo, hi) -> np.ndarray:
@@ -263,10 +265,12 @@ def two_frame_extended_comfort(
     t = np.arange(n) * INTERVAL_S
     dx = float(np.diff(t).mean())
     p_acc, p_jerk, p_rate, p_yacc = _ec_features(prev, dx)
+    if backend == "numba" and len(cur):
+        return _ec_fused(current, previous, k, n, dx, (p_acc, p_jerk, p_rate, p_yacc))
     mag = np.hypot(cur[..., 5], cur[..., 6])
     heading = np.ascontiguousarray(cur[..., 2])
     alive = np.arange(len(cur))
-    if backend == "numba":
+    if backend == "numba_steps":  # the compiled features criterion by criterion (kept for the tests)
         return _ec_compiled(mag, heading, dx, (p_acc, p_jerk, p_rate, p_yacc))
     # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
     alive = alive[_rms(np.round(_sg(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
@@ -306,3 +310,30 @@ def _ec_compiled(mag: np.ndarray, heading: np.ndarray, dx: float, prev) -> np.nd
     ok = np.zeros(len(mag), dtype=bool)
     ok[alive] = True
     return ok.astype(np.float64)
+
+
+def _ec_fused(current: np.ndarray, previous: np.ndarray, k: int, n: int, dx: float, prev) -> np.ndarray:
+    """:func:`two_frame_extended_comfort` by kernels_v2.extended_comfort_status, the uncertain rows by the numpy
+    form."""
+    from .kernels_v2 import extended_comfort_status
+
+    p_acc, p_jerk, p_rate, p_yacc = (np.ascontiguousarray(f[0]) for f in prev)
+    st = extended_comfort_status(
+        np.ascontiguousarray(current, dtype=np.float64),
+        n,
+        p_acc,
+        p_jerk,
+        p_rate,
+        p_yacc,
+        _padded_band(n, 8, 2, 0, 1.0),
+        _padded_band(n, 15, 2, 1, dx),
+        _padded_band(n, 5, 2, 1, dx),
+        _padded_band(n, 5, 2, 2, dx),
+        np.array([EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL]),
+        SG_TOL,
+    )
+    ok = (st == 1).astype(np.float64)
+    unsure = np.flatnonzero(st == 2)
+    if len(unsure):
+        ok[unsure] = two_frame_extended_comfort(current[unsure], previous, k)
+    return ok

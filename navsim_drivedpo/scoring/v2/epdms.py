@@ -216,7 +216,8 @@ TLC_SEPARATION = 1e-6  # m: a box this far from a red polygon's convex hull (on 
 
 def _hull_axes(poly) -> Optional[tuple]:
     """The convex hull of ``poly`` for :func:`_boxes_separated`: an origin (the hull's first vertex), the hull's
-    vertices relative to it, its edge normals and the hull's projections on them; None for a degenerate hull."""
+    vertices relative to it, its edge normals, the hull's projections on them and the normals' lengths; None
+    for a degenerate hull."""
     hull = shapely.convex_hull(poly)
     if not isinstance(hull, shapely.Polygon) or hull.is_empty:
         return None
@@ -226,14 +227,14 @@ def _hull_axes(poly) -> Optional[tuple]:
     edge = np.roll(rel, -1, axis=0) - rel
     normals = np.stack([-edge[:, 1], edge[:, 0]], axis=1)
     proj = rel @ normals.T  # (V, K)
-    return float(o[0]), float(o[1]), rel, normals, proj.min(axis=0), proj.max(axis=0)
+    return float(o[0]), float(o[1]), rel, normals, proj.min(axis=0), proj.max(axis=0), np.hypot(*normals.T)
 
 
 def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray:
     """(N,) bool: box ``quads[i]`` (4, 2) provably disjoint from the polygon of ``axes`` (:func:`_hull_axes`),
     by a separating axis with a gap above TLC_SEPARATION (far above the rounding of these dot products, so
     shapely's exact ``intersects`` says False for every such pair)."""
-    ox, oy, rel, normals, nmin, nmax = axes
+    ox, oy, rel, normals, nmin, nmax, nl = axes
     if backend == "numba":
         from .kernels_v2 import boxes_separated
 
@@ -245,13 +246,14 @@ def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray
             np.ascontiguousarray(rel[:, 1]),
             np.ascontiguousarray(normals[:, 0]),
             np.ascontiguousarray(normals[:, 1]),
+            nl,
             nmin,
             nmax,
             TLC_SEPARATION,
         )
     q = quads - np.array([ox, oy])
     pq = q @ normals.T  # (N, 4, K)
-    m = TLC_SEPARATION * np.hypot(normals[:, 0], normals[:, 1])
+    m = TLC_SEPARATION * nl
     sep = ((pq.min(axis=1) > nmax + m) | (pq.max(axis=1) < nmin - m)).any(axis=1)
     e = q[:, 1:3] - q[:, 0:2]  # the quad's first two edges
     ax = np.stack([-e[..., 1], e[..., 0]], axis=-1)  # (N, 2, 2) their normals
@@ -288,7 +290,7 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.nda
             if len(alive) == 0:
                 return tlc
             if compiled is not None:  # the same three filters, compiled, one pass without temporaries
-                p, t = compiled(coords, alive, st, b, r, *axes[:2], *hull_xy, *axes[4:], TLC_SEPARATION)
+                p, t = compiled(coords, alive, st, b, r, *axes[:2], *hull_xy, axes[6], *axes[4:6], TLC_SEPARATION)
                 if len(p) == 0:
                     continue
                 quads = coords[p, t, :4]

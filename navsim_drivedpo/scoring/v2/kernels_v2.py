@@ -111,7 +111,7 @@ def lane_deviation_flags_grid(px, py, lx, ly, limit, amb, x0, y0, cell, nx, ny, 
 
 
 @njit(inline="always")
-def _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
+def _quad_separated(qx, qy, hx, hy, nx, ny, nl, nmin, nmax, margin):
     for k in range(nx.shape[0]):
         lo = np.inf
         hi = -np.inf
@@ -119,7 +119,7 @@ def _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
             v = qx[c] * nx[k] + qy[c] * ny[k]
             lo = min(lo, v)
             hi = max(hi, v)
-        m = margin * math.hypot(nx[k], ny[k])
+        m = margin * nl[k]
         if lo > nmax[k] + m or hi < nmin[k] - m:
             return True
     for e in range(2):
@@ -137,14 +137,14 @@ def _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
             v = hx[j] * ax + hy[j] * ay
             plo = min(plo, v)
             phi = max(phi, v)
-        m = margin * math.hypot(ax, ay)
+        m = margin * math.sqrt(ax * ax + ay * ay)
         if lo > phi + m or hi < plo - m:
             return True
     return False
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
-def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nmin, nmax, margin):
+def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nl, nmin, nmax, margin):
     """The (proposal, step) pairs of ``alive`` x ``steps`` that the v2 TLC must still test against one red
     polygon: box centre within ``radius`` (the box's circumradius and more) of the polygon's bounding box, and
     of each hull edge line's outer side, the box's own bounds overlapping it (touching counts) and no separating
@@ -168,7 +168,7 @@ def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nmin
             far = False  # the box's bounding circle beyond a hull edge (cheaper than the corners)
             for k in range(nx.shape[0]):
                 v = (cx - ox) * nx[k] + (cy - oy) * ny[k]
-                m = (radius + margin) * math.hypot(nx[k], ny[k])
+                m = (radius + margin) * nl[k]
                 if v - m > nmax[k] or v + m < nmin[k]:
                     far = True
                     break
@@ -183,7 +183,7 @@ def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nmin
             for c in range(4):
                 qx[c] = coords[p, t, c, 0] - ox
                 qy[c] = coords[p, t, c, 1] - oy
-            if _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin):
+            if _quad_separated(qx, qy, hx, hy, nx, ny, nl, nmin, nmax, margin):
                 continue
             op[n] = p
             ot[n] = t
@@ -192,10 +192,10 @@ def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nmin
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
-def boxes_separated(quads, ox, oy, hx, hy, nx, ny, nmin, nmax, margin):
+def boxes_separated(quads, ox, oy, hx, hy, nx, ny, nl, nmin, nmax, margin):
     """(N,) bool: the quadrilateral ``quads[i]`` (4, 2) provably does not touch the polygon whose convex hull
-    has the vertices (hx, hy) (relative to the origin (ox, oy)) and edge normals (nx, ny) with the hull's
-    projections [nmin, nmax] on them. Separating axes: the normals of the quad's first two edges and the hull's
+    has the vertices (hx, hy) (relative to the origin (ox, oy)) and edge normals (nx, ny) (lengths nl) with the
+    hull's projections [nmin, nmax] on them. Separating axes: the normals of the quad's first two edges and the hull's
     edge normals; a pair counts as separated only with a gap above ``margin`` times the axis length (any axis
     is a valid proof for any shapes: each lies within the span of its vertices' projections)."""
     n = quads.shape[0]
@@ -206,7 +206,7 @@ def boxes_separated(quads, ox, oy, hx, hy, nx, ny, nmin, nmax, margin):
         for c in range(4):
             qx[c] = quads[i, c, 0] - ox
             qy[c] = quads[i, c, 1] - oy
-        out[i] = _quad_separated(qx, qy, hx, hy, nx, ny, nmin, nmax, margin)
+        out[i] = _quad_separated(qx, qy, hx, hy, nx, ny, nl, nmin, nmax, margin)
     return out
 
 
@@ -280,9 +280,9 @@ def sg_within(x, ft, lo, hi, blo, bhi, tol):
 
 @njit(inline="always")
 def _series_filter(x, B, lo, cs, rng, s, a):
-    """s = the band sums of one series (B (W, n): padded band of each output k, starting at input lo[k]), all
-    outputs at once (independent sums: no dependency chain across taps); a = max |x| * sum_j |F_jk|, a bound of
-    sum_j |x_j F_jk| (NaN for a non-finite series)."""
+    """s = the band sums of one series (B (W, n): padded band of each output k, starting at input lo[k]; lo and
+    rng = [k0, k1, lo[k0]] unsigned), all outputs at once (independent sums: no dependency chain across taps);
+    a = max |x| * sum_j |F_jk|, a bound of sum_j |x_j F_jk| (NaN for a non-finite series)."""
     W, n = B.shape[0], B.shape[1]
     mx = 0.0
     for j in range(x.shape[0]):
@@ -291,14 +291,18 @@ def _series_filter(x, B, lo, cs, rng, s, a):
             mx = v
     for k in range(n):
         s[k] = 0.0
-    k0, k1, off = rng[0], rng[1], rng[2]  # outputs k0..k1-1 start at input k + off (contiguous: vectorizes)
+    # outputs k0..k1-1 start at input start0 + (k - k0): contiguous, and unsigned indices (no negative-index
+    # wrap-around test) let LLVM vectorize the loop; every output still sums its taps in order m = 0..W-1
+    k0, k1, start0 = rng[0], rng[1], rng[2]
     for m in range(W):
+        mu = np.uint64(m)
+        base = start0 + mu
         for k in range(k0):
-            s[k] += x[lo[k] + m] * B[m, k]
-        for k in range(k0, k1):
-            s[k] += x[k + off + m] * B[m, k]
-        for k in range(k1, n):
-            s[k] += x[lo[k] + m] * B[m, k]
+            s[k] += x[lo[k] + mu] * B[mu, k]
+        for q in range(k1 - k0):
+            s[k0 + q] += x[base + q] * B[mu, k0 + q]
+        for k in range(k1, np.uint64(n)):
+            s[k] += x[lo[k] + mu] * B[mu, k]
     for k in range(n):
         a[k] = mx * cs[k]
 
@@ -333,6 +337,14 @@ def _series_round8(x, B, lo, cs, rng, tol, out, s, a):
         out[k] = r
         sure = sure and ok
     return sure
+
+
+@njit(inline="always")
+def _unwrap_step(dh, two_pi):
+    """np.rint(dh / 2 pi): 0 for |dh| < 3 (the quotient is below 0.48), without the division."""
+    if abs(dh) < 3.0:
+        return 0.0
+    return np.rint(dh / two_pi)
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -383,7 +395,7 @@ def history_comfort_status(hist, states, d, b8, b15, bya, byr, bounds, tol):
             if j == 0:
                 uh[j] = h - two_pi * 0.0
             else:
-                r = np.rint((h - prev) / two_pi)
+                r = _unwrap_step(h - prev, two_pi)
                 adj = adj + r if j > 1 else r
                 uh[j] = h - two_pi * adj
             prev = h
@@ -411,6 +423,72 @@ def history_comfort_status(hist, states, d, b8, b15, bya, byr, bounds, tol):
             c = 2
             if _series_round8(mag, b8[0], b8[1], b8[2], b8[3], tol, sm, s, a):
                 c = _series_within(sm, b15[0], b15[1], b15[2], b15[3], -bounds[3], bounds[3], tol, s, a)
+            st = 0 if c == 0 else max(st, c)
+        out[i] = st
+    return out
+
+
+@njit(inline="always")
+def _rms_within(f, p, n, thr):
+    """sqrt(mean((f - p)^2)) <= thr as numpy decides it: 1 / 0 for sure, 2 when the mean is within a relative
+    1e-10 of thr^2 (numpy's pairwise sum of these n <= 64 non-negative squares differs from this sequential
+    one by a relative 1.5e-14 at most)."""
+    ss = 0.0
+    for j in range(n):
+        e = f[j] - p[j]
+        ss += e * e
+    m = ss / n
+    t2 = thr * thr
+    if m < t2 * (1.0 - 1e-10):
+        return 1
+    if m > t2 * (1.0 + 1e-10):
+        return 0
+    return 2
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def extended_comfort_status(cur, n, p_acc, p_jerk, p_rate, p_yacc, b8, b15, byr, bya, thr, tol):
+    """(P,) int8 of comfort_v2.two_frame_extended_comfort on the first ``n`` states of each ``cur[i]``: 1 all
+    four RMS criteria hold for sure, 0 one fails for sure, 2 not certain. Features as there (hypot(a_x, a_y),
+    the heading unwrap in order, the filters as band sums, each rounding certain or the row uncertain);
+    ``thr``: acceleration, jerk, yaw rate, yaw acceleration thresholds. Criteria in numpy's order, the row stops
+    at the first certain failure."""
+    P = cur.shape[0]
+    two_pi = 2.0 * np.pi
+    mag = np.empty(n)
+    uh = np.empty(n)
+    acc = np.empty(n)
+    f = np.empty(n)
+    s = np.empty(n)
+    a = np.empty(n)
+    out = np.empty(P, dtype=np.int8)
+    for i in range(P):
+        adj = 0.0
+        for j in range(n):
+            a_x, a_y, h = cur[i, j, 5], cur[i, j, 6], cur[i, j, 2]
+            mag[j] = abs(a_x) if a_y == 0.0 else math.hypot(a_x, a_y)
+            if j == 0:
+                uh[j] = h - two_pi * 0.0
+            else:
+                r = _unwrap_step(h - cur[i, j - 1, 2], two_pi)
+                adj = adj + r if j > 1 else r
+                uh[j] = h - two_pi * adj
+        acc_sure = _series_round8(mag, b8[0], b8[1], b8[2], b8[3], tol, acc, s, a)
+        st = _rms_within(acc, p_acc, n, thr[0]) if acc_sure else 2
+        if st != 0:
+            c = 2
+            if _series_round8(uh, byr[0], byr[1], byr[2], byr[3], tol, f, s, a):
+                c = _rms_within(f, p_rate, n, thr[2])
+            st = 0 if c == 0 else max(st, c)
+        if st != 0:
+            c = 2
+            if _series_round8(uh, bya[0], bya[1], bya[2], bya[3], tol, f, s, a):
+                c = _rms_within(f, p_yacc, n, thr[3])
+            st = 0 if c == 0 else max(st, c)
+        if st != 0:
+            c = 2
+            if acc_sure and _series_round8(acc, b15[0], b15[1], b15[2], b15[3], tol, f, s, a):
+                c = _rms_within(f, p_jerk, n, thr[1])
             st = 0 if c == 0 else max(st, c)
         out[i] = st
     return out
