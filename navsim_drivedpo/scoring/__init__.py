@@ -10,7 +10,7 @@ if TYPE_CHECKING:  # the same names, for type checkers and the layer test
 #: public name -> module that defines it, imported on first access (:func:`__getattr__`)
 _LAZY = {"PDMScores": ".pdm_scorer", "score_candidates": ".pdm_scorer", "ScoringContext": ".scene_context"}
 
-SCORER_VERSION = "drivedpo-pdms-1.1.0"  # bump when any scored number can change
+SCORER_VERSION = "drivedpo-pdms-1.1.1"  # bump when any scored number can change (1.1.1: the ahead-angle edge, TTC)
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())  # PEP 562 (common/lazy.py)
