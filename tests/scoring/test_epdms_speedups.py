@@ -168,3 +168,43 @@ def test_scores_equal_across_backends_on_red_light_scene():
     for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec"):
         assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
     assert (a.tlc == 0).any() and (a.hc == 0).any()
+
+
+@pytest.mark.parametrize("name", ["intersection_crossing_ttc", "v2_red_light_stopline"])
+def test_intersection_test_by_raster_equals_shapely(name):
+    from navsim_drivedpo.scoring.ego_areas import ego_areas
+    from navsim_drivedpo.scoring.ego_geometry import ego_coords
+
+    _, ctx, states = _simulated(name, seed=7)
+    coords = ego_coords(states)
+    ego_areas(ctx.ctx, coords, "numba")  # builds the scene's raster, as the scorer does first
+    assert ctx.ctx._raster is not None
+    rng = np.random.default_rng(8)
+    pts = coords[:, :, 4] + rng.normal(0, 1.0, coords[:, :, 4].shape)
+    want = E._in_intersection(ctx.ctx, pts, "numpy")
+    assert 0 < want.sum() < want.size
+    assert np.array_equal(E._in_intersection(ctx.ctx, pts, "numba"), want)
+
+
+@pytest.mark.parametrize(
+    "name", ["v2_lk_inside", "v2_lk_outside", "intersection_crossing_ttc", "curved_narrow_road_dac"]
+)
+def test_compiled_lane_keeping_equals_numpy(name):
+    from navsim_drivedpo.scoring.ego_geometry import ego_coords
+
+    _, ctx, states = _simulated(name, seed=9)
+    centers = ego_coords(states)[:, :, 4]
+    rng = np.random.default_rng(10)
+    for noise in (0.0, 0.3, 0.6):
+        pts = centers + rng.normal(0, noise, centers.shape) if noise else centers
+        inter = E._in_intersection(ctx.ctx, pts)
+        want = E._lane_keeping(ctx.ctx, pts, inter, "numpy")
+        assert np.array_equal(E._lane_keeping(ctx.ctx, pts, inter, "numba"), want), noise
+    # points exactly at the limit from the centreline, for 25 steps: the rows go through shapely
+    line = ctx.ctx.centerline_xy
+    d = line[1] - line[0]
+    nrm = np.array([-d[1], d[0]]) / np.hypot(*d)
+    mid = (line[0] + line[1]) / 2.0
+    edge = np.stack([np.tile(mid + nrm * (E.LK_DEVIATION + e), (25, 1)) for e in (-1e-12, 0.0, 1e-12, 1e-9, 1e-3)])
+    none = np.zeros(edge.shape[:2], bool)
+    assert np.array_equal(E._lane_keeping(ctx.ctx, edge, none, "numba"), E._lane_keeping(ctx.ctx, edge, none, "numpy"))

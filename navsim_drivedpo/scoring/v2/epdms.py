@@ -201,10 +201,16 @@ class V2Context:
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _in_intersection(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
-    """(..., 2) points strictly inside some INTERSECTION polygon (``PDMDrivableMap.is_in_layer``)."""
+def _in_intersection(ctx: ScoringContext, pts: np.ndarray, backend: str = "numpy") -> np.ndarray:
+    """(..., 2) points strictly inside some INTERSECTION polygon (``PDMDrivableMap.is_in_layer``); backend
+    "numba" with the scene's raster: its exact ``contains_xy`` bits."""
     flat = pts.reshape(-1, 2)
     out = np.zeros(len(flat), dtype=bool)
+    if backend == "numba" and ctx._raster is not None and len(ctx.intersection_idx) and len(flat):
+        words = ctx._raster.membership(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]), "numba")
+        for i in ctx.intersection_idx:
+            out |= ((words[:, i // 64] >> np.uint64(i % 64)) & np.uint64(1)).astype(bool)
+        return out.reshape(pts.shape[:-1])
     for i in ctx.intersection_idx:
         out |= shapely.contains_xy(ctx.polygons[i], flat[:, 0], flat[:, 1])
     return out.reshape(pts.shape[:-1])
@@ -350,6 +356,23 @@ def _lane_exceed(ctx: ScoringContext, centers: np.ndarray, backend: str) -> np.n
 
 
 def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray, backend: str = "numpy") -> np.ndarray:
+    if backend == "numba" and len(centers):  # compiled, row by row, stopping once a row is decided
+        from .kernels_v2 import lane_keeping_status, segment_grid
+
+        line = ctx.centerline_xy
+        lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
+        grid = getattr(ctx, "_lk_grid", None)
+        if grid is None:
+            grid = segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS)
+            ctx._lk_grid = grid
+        st = lane_keeping_status(
+            centers, np.ascontiguousarray(in_inter), LK_STEPS, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid
+        )
+        lk = (st != 0).astype(np.float64)
+        unsure = np.flatnonzero(st == 2)
+        if len(unsure):
+            lk[unsure] = _lane_keeping(ctx, centers[unsure], in_inter[unsure], "numpy")
+        return lk
     P, T = centers.shape[:2]
     exceed = _lane_exceed(ctx, centers, backend)
     count = np.zeros(P, dtype=np.int64)
@@ -381,7 +404,7 @@ def proposal_metrics_v2(
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
-    in_inter = _in_intersection(ctx, coords[:, :, 4])
+    in_inter = _in_intersection(ctx, coords[:, :, 4], backend)
     ddc = _ddc(coords, oncoming & ~in_inter, backend)  # v1.1's DDC with intersection steps not counted
     n = TTC_LAST_STEP + 1
     # views of the first 32 steps, no copies (the compiled contact search reads strided arrays as well)

@@ -82,6 +82,29 @@ def segment_grid(lx: np.ndarray, ly: np.ndarray, reach: float, cell: float = 4.0
     return x0, y0, cell, nx, ny, start, seg
 
 
+@njit(inline="always")
+def _grid_flag(px, py, lx, ly, lo, hi, x0, y0, cell, nx, ny, start, seg):
+    """0 distance < lo, 1 distance > hi, 2 in between, for one point (:func:`lane_deviation_flags_grid`)."""
+    fx = (px - x0) / cell
+    fy = (py - y0) / cell
+    if not (fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny):
+        return 1
+    c = int(fx) * ny + int(fy)
+    best = np.inf
+    for q in range(start[c], start[c + 1]):
+        j = seg[q]
+        d = _seg_dist(px, py, lx[j], ly[j], lx[j + 1], ly[j + 1])
+        if d < best:
+            best = d
+            if best < lo:
+                break
+    if best < lo:
+        return 0
+    if best <= hi:
+        return 2
+    return 1
+
+
 @njit(cache=True, nogil=True)
 def lane_deviation_flags_grid(px, py, lx, ly, limit, amb, x0, y0, cell, nx, ny, start, seg):
     """:func:`lane_deviation_flags` with the segments of :func:`segment_grid` (built with reach limit + amb):
@@ -90,23 +113,34 @@ def lane_deviation_flags_grid(px, py, lx, ly, limit, amb, x0, y0, cell, nx, ny, 
     out = np.ones(n, dtype=np.int8)
     lo, hi = limit - amb, limit + amb
     for i in range(n):
-        fx = (px[i] - x0) / cell
-        fy = (py[i] - y0) / cell
-        if not (fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny):
-            continue
-        c = int(fx) * ny + int(fy)
-        best = np.inf
-        for q in range(start[c], start[c + 1]):
-            j = seg[q]
-            d = _seg_dist(px[i], py[i], lx[j], ly[j], lx[j + 1], ly[j + 1])
-            if d < best:
-                best = d
-                if best < lo:
-                    break
-        if best < lo:
-            out[i] = 0
-        elif best <= hi:
-            out[i] = 2
+        out[i] = _grid_flag(px[i], py[i], lx, ly, lo, hi, x0, y0, cell, nx, ny, start, seg)
+    return out
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def lane_keeping_status(centers, in_inter, need, lx, ly, limit, amb, x0, y0, cell, nx, ny, start, seg):
+    """(P,) int8 lane keeping of the box centres (P, T, 2): steps in an intersection are skipped, a step
+    farther than ``limit`` from the polyline counts up, any other resets; 0 once the count reaches ``need``,
+    1 when it cannot any more (the remaining steps are too few) or never did, 2 when a step whose distance is
+    within ``amb`` of the limit (:func:`_grid_flag` 2) came before the answer (the caller decides that row)."""
+    P, T = centers.shape[0], centers.shape[1]
+    lo, hi = limit - amb, limit + amb
+    out = np.ones(P, dtype=np.int8)
+    for p in range(P):
+        count = 0
+        for t in range(T):
+            if count + (T - t) < need:  # even if every remaining step counted
+                break
+            if in_inter[p, t]:
+                continue
+            f = _grid_flag(centers[p, t, 0], centers[p, t, 1], lx, ly, lo, hi, x0, y0, cell, nx, ny, start, seg)
+            if f == 2:
+                out[p] = 2
+                break
+            count = count + 1 if f == 1 else 0
+            if count >= need:
+                out[p] = 0
+                break
     return out
 
 
