@@ -238,7 +238,8 @@ def _hull_axes(poly) -> Optional[tuple]:
 
 def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray:
     """(N,) bool: box ``quads[i]`` (4, 2) provably disjoint from the polygon of ``axes`` (:func:`_hull_axes`),
-    by a separating axis with a gap above TLC_SEPARATION (far above the rounding of these dot products, so
+    by a separating axis (numba: the hull's edge normals and the box's; numpy: the hull's) with a gap above
+    TLC_SEPARATION (far above the rounding of these dot products, so
     shapely's exact ``intersects`` says False for every such pair)."""
     ox, oy, rel, normals, nmin, nmax, nl = axes
     if backend == "numba":
@@ -257,17 +258,10 @@ def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray
             nmax,
             TLC_SEPARATION,
         )
-    q = quads - np.array([ox, oy])
-    pq = q @ normals.T  # (N, 4, K)
+    # numpy: the hull's edge normals only (one matrix product; the quad's own axes cost more than they save)
+    pq = (quads - np.array([ox, oy])) @ normals.T  # (N, 4, K)
     m = TLC_SEPARATION * nl
-    sep = ((pq.min(axis=1) > nmax + m) | (pq.max(axis=1) < nmin - m)).any(axis=1)
-    e = q[:, 1:3] - q[:, 0:2]  # the quad's first two edges
-    ax = np.stack([-e[..., 1], e[..., 0]], axis=-1)  # (N, 2, 2) their normals
-    pb = np.einsum("nck,nak->nac", q, ax)  # (N, 2, 4)
-    ph = np.einsum("vk,nak->nav", rel, ax)  # (N, 2, V)
-    m2 = TLC_SEPARATION * np.hypot(ax[..., 0], ax[..., 1])
-    sep |= ((pb.min(axis=2) > ph.max(axis=2) + m2) | (pb.max(axis=2) < ph.min(axis=2) - m2)).any(axis=1)
-    return sep
+    return ((pq.min(axis=1) > nmax + m) | (pq.max(axis=1) < nmin - m)).any(axis=1)
 
 
 def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
