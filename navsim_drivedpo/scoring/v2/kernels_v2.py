@@ -177,48 +177,65 @@ def _quad_separated(qx, qy, hx, hy, nx, ny, nl, nmin, nmax, margin):
     return False
 
 
+@njit(inline="always")
+def _mn(a, b):
+    return a if a < b else b
+
+
+@njit(inline="always")
+def _mx(a, b):
+    return a if a > b else b
+
+
 @njit(cache=True, nogil=True, boundscheck=False)
 def tlc_pairs(coords, alive, steps, bounds, radius, ox, oy, hx, hy, nx, ny, nl, nmin, nmax, margin):
     """The (proposal, step) pairs of ``alive`` x ``steps`` that the v2 TLC must still test against one red
-    polygon: box centre within ``radius`` (the box's circumradius and more) of the polygon's bounding box, and
-    of each hull edge line's outer side, the box's own bounds overlapping it (touching counts) and no separating
-    axis (:func:`boxes_separated`). Returns (proposal, step) index arrays,
-    proposals in ``alive`` order, steps in ``steps`` order, as numpy's ``nonzero`` of the (A, S) mask."""
+    polygon: box centre within ``radius`` (the box's circumradius and more) of the polygon's bounding box, the
+    box's own bounds overlapping it (touching counts) and no separating axis (:func:`boxes_separated`: the
+    hull's edge normals first, branch-free over the four corners, then the box's axes). Returns (proposal,
+    step) index arrays, proposals in ``alive`` order, steps in ``steps`` order, as numpy's ``nonzero`` of the
+    (A, S) mask."""
     na, ns = alive.shape[0], steps.shape[0]
     op = np.empty(na * ns, dtype=np.int64)
     ot = np.empty(na * ns, dtype=np.int64)
     qx = np.empty(4)
     qy = np.empty(4)
+    bx0, by0, bx1, by1 = bounds[0], bounds[1], bounds[2], bounds[3]
     n = 0
     for a in range(na):
         p = alive[a]
         for s in range(ns):
             t = steps[s]
             cx, cy = coords[p, t, 4, 0], coords[p, t, 4, 1]
-            if not (cx >= bounds[0] - radius and cx <= bounds[2] + radius):
+            if not (cx >= bx0 - radius and cx <= bx1 + radius and cy >= by0 - radius and cy <= by1 + radius):
                 continue
-            if not (cy >= bounds[1] - radius and cy <= bounds[3] + radius):
+            x0, y0, x1, y1 = coords[p, t, 0, 0], coords[p, t, 0, 1], coords[p, t, 1, 0], coords[p, t, 1, 1]
+            x2, y2, x3, y3 = coords[p, t, 2, 0], coords[p, t, 2, 1], coords[p, t, 3, 0], coords[p, t, 3, 1]
+            if not (
+                _mn(_mn(x0, x1), _mn(x2, x3)) <= bx1
+                and _mx(_mx(x0, x1), _mx(x2, x3)) >= bx0
+                and _mn(_mn(y0, y1), _mn(y2, y3)) <= by1
+                and _mx(_mx(y0, y1), _mx(y2, y3)) >= by0
+            ):
                 continue
-            far = False  # the box's bounding circle beyond a hull edge (cheaper than the corners)
+            x0, y0, x1, y1 = x0 - ox, y0 - oy, x1 - ox, y1 - oy
+            x2, y2, x3, y3 = x2 - ox, y2 - oy, x3 - ox, y3 - oy
+            sep = False
             for k in range(nx.shape[0]):
-                v = (cx - ox) * nx[k] + (cy - oy) * ny[k]
-                m = (radius + margin) * nl[k]
-                if v - m > nmax[k] or v + m < nmin[k]:
-                    far = True
+                v0 = x0 * nx[k] + y0 * ny[k]
+                v1 = x1 * nx[k] + y1 * ny[k]
+                v2 = x2 * nx[k] + y2 * ny[k]
+                v3 = x3 * nx[k] + y3 * ny[k]
+                m = margin * nl[k]
+                if _mn(_mn(v0, v1), _mn(v2, v3)) > nmax[k] + m or _mx(_mx(v0, v1), _mx(v2, v3)) < nmin[k] - m:
+                    sep = True
                     break
-            if far:
+            if sep:
                 continue
-            x0 = min(min(coords[p, t, 0, 0], coords[p, t, 1, 0]), min(coords[p, t, 2, 0], coords[p, t, 3, 0]))
-            x1 = max(max(coords[p, t, 0, 0], coords[p, t, 1, 0]), max(coords[p, t, 2, 0], coords[p, t, 3, 0]))
-            y0 = min(min(coords[p, t, 0, 1], coords[p, t, 1, 1]), min(coords[p, t, 2, 1], coords[p, t, 3, 1]))
-            y1 = max(max(coords[p, t, 0, 1], coords[p, t, 1, 1]), max(coords[p, t, 2, 1], coords[p, t, 3, 1]))
-            if not (x0 <= bounds[2] and x1 >= bounds[0] and y0 <= bounds[3] and y1 >= bounds[1]):
-                continue
-            for c in range(4):
-                qx[c] = coords[p, t, c, 0] - ox
-                qy[c] = coords[p, t, c, 1] - oy
-            if _quad_separated(qx, qy, hx, hy, nx, ny, nl, nmin, nmax, margin):
-                continue
+            qx[0], qx[1], qx[2], qx[3] = x0, x1, x2, x3
+            qy[0], qy[1], qy[2], qy[3] = y0, y1, y2, y3
+            if _quad_separated(qx, qy, hx, hy, nx[:0], ny[:0], nl[:0], nmin[:0], nmax[:0], margin):
+                continue  # the box's own axes (the hull's were tried above)
             op[n] = p
             ot[n] = t
             n += 1
