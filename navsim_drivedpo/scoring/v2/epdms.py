@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import Tuple, Dict, List, Optional
 
 import numpy as np
 import shapely
@@ -430,6 +430,21 @@ def normalise_progress_v2(raw: np.ndarray, mult: np.ndarray, raw_ref: float, mul
         return np.where(mx > PROGRESS_THRESHOLD, np.clip(raw / mx, 0.0, 1.0), 1.0)
 
 
+def apply_human_filter(m: Dict[str, np.ndarray], hm: Dict[str, np.ndarray]) -> Tuple[Dict[str, float], List[str]]:
+    """NAVSIM v2.2's human-agent filter (docs/pdms_v2.md §9), in place on the candidates' metrics ``m``: every
+    metric the human trajectory scores 0 on (``hm``: its own metrics, scored alone with no past trajectory; EP
+    normalised within that batch of one) is set to 1 for every candidate. Returns (the human's metrics and raw
+    progress, the names of the metrics reset)."""
+    hm["ep"] = normalise_progress_v2(hm["progress_raw"], multiplier_product(hm), 0.0, 0.0)  # the human alone
+    human = {k: float(hm[k][0]) for k in FILTERED + ("progress_raw",)}
+    filtered: List[str] = []
+    for k in FILTERED:
+        if human[k] == 0.0:
+            m[k] = np.ones_like(m[k])
+            filtered.append(k)
+    return human, filtered
+
+
 def epdms(metrics: Dict[str, np.ndarray], ec: Optional[np.ndarray]) -> np.ndarray:
     """NAVSIM v2.2 ``compute_final_scores``: the product of the multipliers times the weighted mean of EP, TTC,
     LK, HC and EC (EC and its weight 0 where EC is NaN / absent), in NAVSIM's array operations."""
@@ -504,13 +519,7 @@ def score_candidates_v2(
     if human_filter and v2 is not None and v2.has_human:
         hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
         hm = proposal_metrics_v2(v2ctx, hposes, backend, with_history=False)  # NAVSIM passes no past here
-        raw_h = hm["progress_raw"]
-        hm["ep"] = normalise_progress_v2(raw_h, multiplier_product(hm), 0.0, 0.0)  # a batch of the human alone
-        human = {k: float(hm[k][0]) for k in FILTERED + ("progress_raw",)}
-        for k in FILTERED:
-            if human[k] == 0.0:
-                m[k] = np.ones_like(m[k])
-                filtered.append(k)
+        human, filtered = apply_human_filter(m, hm)
     score = epdms(m, ec)
     refd = {k: float(ref[k][0]) for k in PER_PROPOSAL}
     return EPDMScores(

@@ -42,6 +42,7 @@ from ..scene_context import ScoringContext
 from .comfort_v2 import two_frame_extended_comfort
 from .epdms import (
     FILTERED,
+    apply_human_filter,
     MAX_CHUNK,
     NUM_STEPS,
     PER_PROPOSAL,
@@ -172,12 +173,7 @@ def score_candidates_v2_reactive(
         hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
         hstates = simulate(hposes, base.start_state, backend)
         hm = proposal_metrics_v2(w.context_for(hstates[0]), hposes, backend, with_history=False)
-        hm["ep"] = normalise_progress_v2(hm["progress_raw"], multiplier_product(hm), 0.0, 0.0)
-        human = {k: float(hm[k][0]) for k in FILTERED + ("progress_raw",)}
-        for k in FILTERED:
-            if human[k] == 0.0:
-                m[k] = np.ones_like(m[k])
-                filtered.append(k)
+        human, filtered = apply_human_filter(m, hm)
     ec = two_frame_extended_comfort(states, prev_states, ec_gap) if ec_gap is not None else None
     score = epdms(m, ec)
     return EPDMScores(
