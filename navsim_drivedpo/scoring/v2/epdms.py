@@ -445,6 +445,40 @@ def apply_human_filter(m: Dict[str, np.ndarray], hm: Dict[str, np.ndarray]) -> T
     return human, filtered
 
 
+def final_scores(
+    m: Dict[str, np.ndarray],
+    ec: Optional[np.ndarray],
+    unfiltered: Dict[str, np.ndarray],
+    human: Dict[str, float],
+    reference: Dict[str, float],
+    filtered: List[str],
+    states: Optional[np.ndarray],
+    t0: float,
+) -> EPDMScores:
+    """The :class:`EPDMScores` of filtered per-candidate metrics ``m`` (and EC, None without a previous frame):
+    the final EPDMS (:func:`epdms`) and the bookkeeping, as both scorers (log replay, reactive) return it."""
+    n = len(m["ep"])
+    return EPDMScores(
+        m["nc"],
+        m["dac"],
+        m["ddc"],
+        m["tlc"],
+        m["ep"],
+        m["ttc"],
+        m["lk"],
+        m["hc"],
+        np.full(n, np.nan) if ec is None else ec,
+        epdms(m, ec),
+        m["progress_raw"],
+        unfiltered,
+        human,
+        reference,
+        filtered,
+        states,
+        time.perf_counter() - t0,
+    )
+
+
 def epdms(metrics: Dict[str, np.ndarray], ec: Optional[np.ndarray]) -> np.ndarray:
     """NAVSIM v2.2 ``compute_final_scores``: the product of the multipliers times the weighted mean of EP, TTC,
     LK, HC and EC (EC and its weight 0 where EC is NaN / absent), in NAVSIM's array operations."""
@@ -520,24 +554,5 @@ def score_candidates_v2(
         hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
         hm = proposal_metrics_v2(v2ctx, hposes, backend, with_history=False)  # NAVSIM passes no past here
         human, filtered = apply_human_filter(m, hm)
-    score = epdms(m, ec)
     refd = {k: float(ref[k][0]) for k in PER_PROPOSAL}
-    return EPDMScores(
-        m["nc"],
-        m["dac"],
-        m["ddc"],
-        m["tlc"],
-        m["ep"],
-        m["ttc"],
-        m["lk"],
-        m["hc"],
-        np.full(len(arr), np.nan) if ec is None else ec,
-        score,
-        m["progress_raw"],
-        unfiltered,
-        human,
-        refd,
-        filtered,
-        states if return_states else None,
-        time.perf_counter() - t0,
-    )
+    return final_scores(m, ec, unfiltered, human, refd, filtered, states if return_states else None, t0)

@@ -43,13 +43,13 @@ from .comfort_v2 import two_frame_extended_comfort
 from .epdms import (
     FILTERED,
     apply_human_filter,
+    final_scores,
     MAX_CHUNK,
     NUM_STEPS,
     PER_PROPOSAL,
     EPDMScores,
     V2Context,
     ego_box_at_start,
-    epdms,
     history_states,
     multiplier_product,
     normalise_progress_v2,
@@ -175,23 +175,4 @@ def score_candidates_v2_reactive(
         hm = proposal_metrics_v2(w.context_for(hstates[0]), hposes, backend, with_history=False)
         human, filtered = apply_human_filter(m, hm)
     ec = two_frame_extended_comfort(states, prev_states, ec_gap) if ec_gap is not None else None
-    score = epdms(m, ec)
-    return EPDMScores(
-        m["nc"],
-        m["dac"],
-        m["ddc"],
-        m["tlc"],
-        m["ep"],
-        m["ttc"],
-        m["lk"],
-        m["hc"],
-        np.full(len(arr), np.nan) if ec is None else ec,
-        score,
-        m["progress_raw"],
-        unfiltered,
-        human,
-        refs,
-        filtered,
-        states if return_states else None,
-        time.perf_counter() - t0,
-    )
+    return final_scores(m, ec, unfiltered, human, refs, filtered, states if return_states else None, t0)
