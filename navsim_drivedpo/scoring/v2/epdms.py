@@ -430,6 +430,27 @@ def normalise_progress_v2(raw: np.ndarray, mult: np.ndarray, raw_ref: float, mul
         return np.where(mx > PROGRESS_THRESHOLD, np.clip(raw / mx, 0.0, 1.0), 1.0)
 
 
+def previous_frame(
+    scene: MetricScene, previous_states: Optional[np.ndarray] = None, previous_time_us: Optional[int] = None
+) -> Tuple[Optional[np.ndarray], Optional[int]]:
+    """(previous frame's simulated states (41, 11), EC step gap) for the two-frame extended comfort: the given
+    ``previous_states`` / ``previous_time_us``, else the scene's v2 block, else (None, None) (EC left out). The gap is
+    NAVSIM's round((start time - previous start time) / 0.1 s)."""
+    v2 = scene.v2
+    if previous_states is not None:
+        if previous_time_us is None:
+            raise ValueError("previous_states needs previous_time_us")
+        prev_states, prev_us = np.asarray(previous_states, dtype=np.float64), int(previous_time_us)
+        if prev_states.shape != (NUM_STEPS, 11):
+            raise ValueError(f"previous_states: expected shape (41, 11), got {prev_states.shape}")
+    elif v2 is not None and v2.has_previous:
+        prev_states, prev_us = v2.previous_states, int(v2.previous_time_us)
+    else:
+        return None, None
+    start_us = int(scene.ego.time_us)
+    return prev_states, round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
+
+
 def apply_human_filter(m: Dict[str, np.ndarray], hm: Dict[str, np.ndarray]) -> Tuple[Dict[str, float], List[str]]:
     """NAVSIM v2.2's human-agent filter (docs/pdms_v2.md §9), in place on the candidates' metrics ``m``: every
     metric the human trajectory scores 0 on (``hm``: its own metrics, scored alone with no past trajectory; EP
@@ -523,17 +544,7 @@ def score_candidates_v2(
     ref = proposal_metrics_v2(v2ctx, v2ctx.ctx.reference_poses[None], backend)
     raw_ref, mult_ref = float(ref["progress_raw"][0]), float(multiplier_product(ref)[0])
     v2 = scene.v2
-    ec_gap, prev_states = None, None
-    if previous_states is not None:
-        if previous_time_us is None:
-            raise ValueError("previous_states needs previous_time_us")
-        prev_states, prev_us = np.asarray(previous_states, dtype=np.float64), int(previous_time_us)
-        if prev_states.shape != (NUM_STEPS, 11):
-            raise ValueError(f"previous_states: expected shape (41, 11), got {prev_states.shape}")
-    elif v2 is not None and v2.has_previous:
-        prev_states, prev_us = v2.previous_states, int(v2.previous_time_us)
-    if prev_states is not None:  # NAVSIM: round((start_time - previous start_time) / 0.1)
-        ec_gap = round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
+    prev_states, ec_gap = previous_frame(scene, previous_states, previous_time_us)
     parts, ec_parts = [], []
     for lo in range(0, len(arr), MAX_CHUNK):
         poses = candidates_to_global_states(arr[lo : lo + MAX_CHUNK], float(interval_s), rear, start_us, backend)

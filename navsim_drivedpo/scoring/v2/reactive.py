@@ -44,8 +44,8 @@ from .epdms import (
     FILTERED,
     apply_human_filter,
     final_scores,
+    previous_frame,
     MAX_CHUNK,
-    NUM_STEPS,
     PER_PROPOSAL,
     EPDMScores,
     V2Context,
@@ -128,17 +128,7 @@ def score_candidates_v2_reactive(
     base = w.base
     rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
     v2 = scene.v2
-    prev_states, ec_gap = None, None
-    if previous_states is not None:
-        if previous_time_us is None:
-            raise ValueError("previous_states needs previous_time_us")
-        prev_states, prev_us = np.asarray(previous_states, dtype=np.float64), int(previous_time_us)
-        if prev_states.shape != (NUM_STEPS, 11):
-            raise ValueError(f"previous_states: expected shape (41, 11), got {prev_states.shape}")
-    elif v2 is not None and v2.has_previous:
-        prev_states, prev_us = v2.previous_states, int(v2.previous_time_us)
-    if prev_states is not None:
-        ec_gap = round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
+    prev_states, ec_gap = previous_frame(scene, previous_states, previous_time_us)
 
     poses = candidates_to_global_states(arr, float(interval_s), rear, start_us, backend)
     states = simulate(poses, base.start_state, backend)
