@@ -30,24 +30,30 @@ def _cmd_show(a) -> int:
 
 def _cmd_import_json(a) -> int:
     from ..scenes.io import SceneRecord, save_scene
-    from ..scenes.scene_json import load_scene_json
+    from ..scenes.scene_json import load_scene_json_with_lane_graph
 
     from ..common.outputs import check_output
 
     check_output(a.out, (a.file,), force=a.force)
-    m = load_scene_json(a.file)
-    save_scene(a.out, SceneRecord(m, None))
-    print(f"imported {a.file} -> {a.out} ({len(m.map)} map polygons, {len(m.objects)} tracked objects)")
+    m, graph = load_scene_json_with_lane_graph(a.file)
+    save_scene(a.out, SceneRecord(m, None, graph))
+    lanes = f", lane graph of {len(graph)} lanes" if graph is not None else ""
+    print(f"imported {a.file} -> {a.out} ({len(m.map)} map polygons, {len(m.objects)} tracked objects{lanes})")
     return OK
 
 
 def _cmd_export_json(a) -> int:
-    from ..scenes.scene_json import load_metric_scene
-    from ..scenes.scene_json import save_scene_json
+    from ..scenes.io import load_scene
+    from ..scenes.scene_json import load_scene_json_with_lane_graph, save_scene_json
     from ..common.outputs import check_output
 
     check_output(a.out, (a.scene,), force=a.force)
-    save_scene_json(a.out, load_metric_scene(a.scene))
+    if a.scene.endswith(".json"):
+        metric, graph = load_scene_json_with_lane_graph(a.scene)
+    else:
+        rec = load_scene(a.scene, with_sensors=False)
+        metric, graph = rec.metric, rec.lane_graph
+    save_scene_json(a.out, metric, graph)
     print(f"exported {a.scene} -> {a.out}")
     return OK
 

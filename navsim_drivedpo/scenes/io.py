@@ -23,6 +23,7 @@ from ..common import dataclasses as nd
 from ..common.atomic import atomic_open
 from ..common.bounded_io import check_npy_header, read_regular_file
 from ..common.errors import SceneFormatError
+from .lane_graph import LaneGraph
 from .limits import MAX_ACCEL, MAX_COORD, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
 from .metric_scene import MAP_LAYERS, NUM_OBS_STEPS, OBJECT_TYPES, EgoState, MapPolygons, MetricScene, TrackedObjects
 from .v2_block import v2_block_from_json, v2_block_to_json
@@ -31,6 +32,11 @@ FORMAT_NAME = "drivedpo-scene"
 FORMAT_VERSION = 1
 SCENE_SUFFIX = ".scene.npz"
 MANIFEST_NAME = "manifest.json"
+#: sub-folder of a suite holding the extra frames of a two-stage suite (``scenes generate --two-stage K``):
+#: :func:`list_scene_files` leaves it out unless asked, so caches, anchors and training never see those frames
+TWO_STAGE_DIR = "two_stage"
+#: version of the optional ``lane_graph`` header block (and its ``lane_graph_*`` members)
+LANE_GRAPH_VERSION = 1
 
 
 @dataclass
@@ -39,6 +45,9 @@ class SceneRecord:
 
     metric: MetricScene
     scene: Optional[Any] = None  # common.dataclasses.Scene, None for imported (JSON / metric-cache) scenes
+    #: lanes / lane connectors with baselines and speed limits for reactive IDM traffic (scenes/lane_graph.py);
+    #: None when the file has none (every file written before the block existed)
+    lane_graph: Optional[LaneGraph] = None
 
     @property
     def token(self) -> str:
@@ -131,12 +140,27 @@ def _pack_scene(s: Any, arrays: Dict[str, np.ndarray]) -> Dict[str, Any]:
     }
 
 
+def _pack_lane_graph(g: LaneGraph, arrays: Dict[str, np.ndarray]) -> Dict[str, Any]:
+    """The ``lane_graph`` header block and its members: lane polygons and baselines as ragged (N, 2) float64
+    arrays with (L + 1,) int64 offsets, speed limits (L,) float64 [m/s] (NaN = none), intersection rings."""
+    arrays["lane_graph_polygon_coords"], arrays["lane_graph_polygon_offsets"] = _ragged(g.polygons, 2, np.float64)
+    arrays["lane_graph_baseline_coords"], arrays["lane_graph_baseline_offsets"] = _ragged(g.baselines, 2, np.float64)
+    arrays["lane_graph_speed_limits"] = np.asarray(g.speed_limits, np.float64).reshape(len(g.tokens))
+    arrays["lane_graph_intersection_coords"], arrays["lane_graph_intersection_offsets"] = _ragged(
+        g.intersections, 2, np.float64
+    )
+    return {"version": LANE_GRAPH_VERSION, "tokens": list(g.tokens), "layers": list(g.layers)}
+
+
 def save_scene(path: str, record: SceneRecord) -> None:
-    """Write ``record`` to ``path`` atomically (validated first, so a bad record never reaches disk)."""
+    """Write ``record`` to ``path`` atomically (validated first, so a bad record never reaches disk). A record
+    without a lane graph writes exactly the members and header it did before the block existed."""
     arrays: Dict[str, np.ndarray] = {}
     header: Dict[str, Any] = {"format": FORMAT_NAME, "version": FORMAT_VERSION}
     header["metric"] = _pack_metric(record.metric, arrays)
     header["scene"] = _pack_scene(record.scene, arrays) if record.scene is not None else None
+    if record.lane_graph is not None:
+        header["lane_graph"] = _pack_lane_graph(record.lane_graph, arrays)
     _validate(path, header, arrays)  # never write what we could not read back
     arrays["header"] = np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8)
     with atomic_open(path, "wb") as fh:
@@ -191,6 +215,18 @@ SENSOR_SCENE_MEMBERS = frozenset(
         "ann_velocity",
     }
 )
+#: the members of the optional lane graph (present exactly when the header has a ``lane_graph`` block)
+LANE_GRAPH_MEMBERS = frozenset(
+    {
+        "lane_graph_polygon_coords",
+        "lane_graph_polygon_offsets",
+        "lane_graph_baseline_coords",
+        "lane_graph_baseline_offsets",
+        "lane_graph_speed_limits",
+        "lane_graph_intersection_coords",
+        "lane_graph_intersection_offsets",
+    }
+)
 _CAMERA_ATTRS = ("image", "sensor2lidar_rotation", "sensor2lidar_translation", "intrinsics")
 _MEMBER_RE = re.compile(
     r"^(?:lidar_\d{1,4}|cam_\d{1,4}_(?:" + "|".join(nd.CAMERA_NAMES) + r")_(?:" + "|".join(_CAMERA_ATTRS) + r"))$"
@@ -227,7 +263,10 @@ def _read_npz(path: str, max_bytes: int = MAX_SCENE_BYTES) -> Dict[str, np.ndarr
             name = info.filename
             key = name[:-4] if name.endswith(".npy") else name
             if not name.endswith(".npy") or not (
-                key in FIXED_MEMBERS or key in SENSOR_SCENE_MEMBERS or _MEMBER_RE.match(key)
+                key in FIXED_MEMBERS
+                or key in SENSOR_SCENE_MEMBERS
+                or key in LANE_GRAPH_MEMBERS
+                or _MEMBER_RE.match(key)
             ):
                 raise SceneFormatError(path, key, "unknown member (not part of a scene file)")
             if key in seen:
@@ -265,6 +304,8 @@ def _check_members(path: Optional[str], header: Dict[str, Any], arrays: Dict[str
         expected |= SENSOR_SCENE_MEMBERS
         expected |= {f"lidar_{i}" for i in s["lidar_frames"]}
         expected |= {f"cam_{i}_{name}_{attr}" for i, name in s["cameras"] for attr in _CAMERA_ATTRS}
+    if header.get("lane_graph") is not None:
+        expected |= LANE_GRAPH_MEMBERS
     for key in sorted(set(arrays) - expected):
         raise SceneFormatError(path, key, "unknown member (the header does not list it)")
 
@@ -376,6 +417,8 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
     _need(path, arrays, "human_trajectory", "f", (8, 3))
     if "navsim_v2" in m:  # raises SceneFormatError naming the file and the navsim_v2.* field
         v2_block_from_json(m["navsim_v2"], path or "<scene>", current_time_us=m["ego_time_us"])
+    if header.get("lane_graph") is not None or any(k in arrays for k in LANE_GRAPH_MEMBERS):
+        _validate_lane_graph(path, header.get("lane_graph"), arrays)
     s = header.get("scene")
     if s is None:
         return
@@ -417,6 +460,74 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
         _need(path, arrays, f"cam_{i}_{name}_sensor2lidar_rotation", "f", (3, 3))
         _need(path, arrays, f"cam_{i}_{name}_sensor2lidar_translation", "f", (3,))
         _need(path, arrays, f"cam_{i}_{name}_intrinsics", "f", (3, 3))
+
+
+def _ragged_offsets(path, arrays, name: str, n: int, n_coords: int, min_len: int) -> np.ndarray:
+    offs = _need(path, arrays, name, "i", (n + 1,))
+    if offs[0] != 0 or offs[-1] != n_coords or np.any(np.diff(offs) < min_len):
+        raise SceneFormatError(path, name, f"inconsistent offsets (each entry needs >= {min_len} points)")
+    return offs
+
+
+def _validate_lane_graph(path: Optional[str], g: Any, arrays: Dict[str, np.ndarray]) -> None:
+    """The optional lane graph: header block ``lane_graph`` {version, tokens, layers} and the
+    :data:`LANE_GRAPH_MEMBERS` arrays, all or nothing."""
+    if g is None:
+        key = sorted(k for k in arrays if k in LANE_GRAPH_MEMBERS)[0]
+        raise SceneFormatError(path, key, "lane-graph member without a 'lane_graph' header block")
+    if not isinstance(g, dict):
+        raise SceneFormatError(path, "lane_graph", f"expected an object, got {type(g).__name__}")
+    version = g.get("version")
+    if version != LANE_GRAPH_VERSION or isinstance(version, bool):
+        raise SceneFormatError(
+            path, "lane_graph.version", f"unknown version {version!r} (this build reads {LANE_GRAPH_VERSION})"
+        )
+    tokens = _hfield(path, g, "tokens", list, "lane_graph.")
+    layers = _hfield(path, g, "layers", list, "lane_graph.")
+    L = len(tokens)
+    if len(layers) != L:
+        raise SceneFormatError(path, "lane_graph.layers", f"{len(layers)} layers for {L} lanes")
+    for i, t in enumerate(tokens):
+        if not isinstance(t, str) or not t:
+            raise SceneFormatError(path, f"lane_graph.tokens[{i}]", "expected a non-empty string")
+    if len(set(tokens)) != L:
+        raise SceneFormatError(path, "lane_graph.tokens", "duplicate lane tokens")
+    for i, layer in enumerate(layers):
+        if layer not in ("LANE", "LANE_CONNECTOR"):
+            raise SceneFormatError(path, f"lane_graph.layers[{i}]", f"expected LANE or LANE_CONNECTOR, got {layer!r}")
+    for kind, min_len, n in (("polygon", 3, L), ("baseline", 3, L), ("intersection", 3, None)):
+        coords = _need(path, arrays, f"lane_graph_{kind}_coords", "f", (None, 2))
+        _bounded(path, f"lane_graph_{kind}_coords", coords, MAX_COORD)
+        if n is None:
+            if f"lane_graph_{kind}_offsets" not in arrays:
+                raise SceneFormatError(path, f"lane_graph_{kind}_offsets", "missing")
+            offs = arrays[f"lane_graph_{kind}_offsets"]
+            n = offs.shape[0] - 1 if offs.ndim == 1 else 0  # a wrong shape is reported by _ragged_offsets
+            if n < 0:
+                raise SceneFormatError(path, f"lane_graph_{kind}_offsets", "needs at least one entry (0)")
+        _ragged_offsets(path, arrays, f"lane_graph_{kind}_offsets", n, len(coords), min_len)
+    sl = _need(path, arrays, "lane_graph_speed_limits", "f", (L,), finite=False)
+    bad = ~np.isnan(sl) & ~((sl >= 0) & (sl <= MAX_SPEED))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise SceneFormatError(
+            path, "lane_graph_speed_limits", f"value {sl[i]!r} at index {i} is not NaN (none) or in [0, {MAX_SPEED:g}]"
+        )
+
+
+def _unpack_lane_graph(h: Dict[str, Any], a: Dict[str, np.ndarray]) -> LaneGraph:
+    def split(kind):
+        c, o = a[f"lane_graph_{kind}_coords"], a[f"lane_graph_{kind}_offsets"]
+        return [np.asarray(c[o[i] : o[i + 1]], np.float64) for i in range(len(o) - 1)]
+
+    return LaneGraph(
+        tokens=list(h["tokens"]),
+        layers=list(h["layers"]),
+        polygons=split("polygon"),
+        baselines=split("baseline"),
+        speed_limits=np.asarray(a["lane_graph_speed_limits"], np.float64).copy(),
+        intersections=split("intersection"),
+    )
 
 
 def _unpack_metric(h: Dict[str, Any], a: Dict[str, np.ndarray]) -> MetricScene:
@@ -525,13 +636,18 @@ def load_scene(path: str, with_sensors: bool = True) -> SceneRecord:
     _check_members(path, header, arrays)
     metric = _unpack_metric(header["metric"], arrays)
     scene = _unpack_scene(header["scene"], arrays) if (with_sensors and header.get("scene") is not None) else None
-    return SceneRecord(metric, scene)
+    lg = header.get("lane_graph")
+    return SceneRecord(metric, scene, _unpack_lane_graph(lg, arrays) if lg is not None else None)
 
 
-def list_scene_files(directory: str) -> List[str]:
-    """Sorted scene files (``*.scene.npz``) under ``directory`` (recursively)."""
+def list_scene_files(directory: str, include_two_stage: bool = False) -> List[str]:
+    """Sorted scene files (``*.scene.npz``) under ``directory`` (recursively). The extra frames of a two-stage
+    suite (``directory/two_stage/``, :data:`TWO_STAGE_DIR`) only with ``include_two_stage``."""
     out = []
-    for root, _, files in os.walk(directory):
+    skip = os.path.normpath(os.path.join(directory, TWO_STAGE_DIR))
+    for root, dirs, files in os.walk(directory):
+        if not include_two_stage and os.path.normpath(root) == os.path.normpath(directory):
+            dirs[:] = [d for d in dirs if os.path.normpath(os.path.join(root, d)) != skip]
         out.extend(os.path.join(root, f) for f in files if f.endswith(SCENE_SUFFIX))
     return sorted(out)
 
@@ -552,7 +668,11 @@ def prepare_scene_dir(directory: str, planned: Sequence[str], force: bool = Fals
             raise OutputRefusedError(directory, "--out exists and is not a directory")
         return 0
     keep = {os.path.normpath(p) for p in planned}
-    stale = [p for p in list_scene_files(directory) if os.path.normpath(os.path.relpath(p, directory)) not in keep]
+    stale = [
+        p
+        for p in list_scene_files(directory, include_two_stage=True)
+        if os.path.normpath(os.path.relpath(p, directory)) not in keep
+    ]
     if not stale:
         return 0
     if not force:

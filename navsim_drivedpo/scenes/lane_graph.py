@@ -53,11 +53,22 @@ def lane_graph_from_json_dict(d: Dict[str, Any]) -> Optional[LaneGraph]:
         raise ValueError("lane_graph: expected an object with a 'lanes' list")
     spec: Dict[str, Dict[str, Any]] = {}
     for i, lane in enumerate(block["lanes"]):
-        tok = str(lane["token"])
-        base = np.asarray(lane["baseline"], dtype=np.float64)
+        if not isinstance(lane, dict) or not isinstance(lane.get("token"), str) or not lane["token"]:
+            raise ValueError(f"lane_graph.lanes[{i}].token: expected an object with a non-empty string 'token'")
+        tok = lane["token"]
+        if tok in spec:
+            raise ValueError(f"lane_graph.lanes[{i}].token: duplicate lane '{tok}'")
+        try:
+            base = np.asarray(lane.get("baseline"), dtype=np.float64)
+        except (TypeError, ValueError):
+            base = np.zeros((0, 0))
         if base.ndim != 2 or base.shape[1] < 2 or base.shape[0] < 3 or not np.isfinite(base).all():
             raise ValueError(f"lane_graph.lanes[{i}].baseline: expected >= 3 finite [x, y] points")
         sl = lane.get("speed_limit_mps")
+        if sl is not None and (
+            isinstance(sl, bool) or not isinstance(sl, (int, float)) or not np.isfinite(sl) or sl < 0
+        ):
+            raise ValueError(f"lane_graph.lanes[{i}].speed_limit_mps: expected null or a number >= 0, got {sl!r}")
         spec[tok] = {"baseline": base[:, :2].copy(), "speed": np.nan if sl is None else float(sl)}
     tokens, layers, polys, bases, speeds, inters = [], [], [], [], [], []
     seen = set()
@@ -80,10 +91,31 @@ def lane_graph_from_json_dict(d: Dict[str, Any]) -> Optional[LaneGraph]:
 
 
 def lane_graph_to_json(graph: LaneGraph) -> Dict[str, Any]:
-    """The JSON block of a LaneGraph (polygons stay in ``map.polygons``)."""
+    """The JSON block of a LaneGraph (polygons stay in ``map.polygons``; :func:`lane_graph_map_polygons` gives
+    the ones a radius-filtered map lacks)."""
     lanes = []
     for i, tok in enumerate(graph.tokens):
         lanes.append(
             {"token": tok, "baseline": np.asarray(graph.baselines[i]).tolist(), "speed_limit_mps": graph.speed_limit(i)}
         )
     return {"lanes": lanes}
+
+
+def lane_graph_map_polygons(graph: LaneGraph, polygons: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """The pdm-scene/1 ``map.polygons`` entries the lane graph needs beyond ``polygons`` (a scene's
+    radius-filtered map): its LANE / LANE_CONNECTOR polygons whose token is missing (without a roadblock id, so
+    the importer's drivable map leaves them out again) and its INTERSECTION rings not already there (tokens
+    ``lane_graph_intersection_<i>``; outside the map radius, the importer drops them from the drivable map)."""
+    have = {str(p["token"]) for p in polygons if str(p.get("layer", "")).upper() in ("LANE", "LANE_CONNECTOR")}
+    inters = [
+        np.asarray(p["exterior"], np.float64) for p in polygons if str(p.get("layer", "")).upper() == "INTERSECTION"
+    ]
+    out: List[Dict[str, Any]] = []
+    for tok, layer, poly in zip(graph.tokens, graph.layers, graph.polygons):
+        if tok not in have:
+            out.append({"token": tok, "layer": layer, "exterior": np.asarray(poly).tolist()})
+    for i, ring in enumerate(graph.intersections):
+        ring = np.asarray(ring, np.float64)
+        if not any(r.shape == ring.shape and np.array_equal(r, ring) for r in inters):
+            out.append({"token": f"lane_graph_intersection_{i}", "layer": "INTERSECTION", "exterior": ring.tolist()})
+    return out

@@ -341,6 +341,26 @@ def _reference_as_human(ref: np.ndarray, rear: np.ndarray) -> np.ndarray:
 def load_scene_json(path: str) -> MetricScene:
     """Read and validate a pdm-scene/1 file (a regular file of at most :data:`MAX_JSON_BYTES`, nesting at most
     :data:`MAX_JSON_DEPTH` deep)."""
+    return scene_from_json_dict(_read_json(path), path)
+
+
+def load_scene_json_with_lane_graph(path: str) -> tuple:
+    """``(MetricScene, LaneGraph or None)`` of a pdm-scene/1 file: the scene as :func:`load_scene_json`, and its
+    optional top-level ``lane_graph`` block (scenes/lane_graph.py); a bad block raises :class:`SceneFormatError`
+    naming the file and the ``lane_graph.*`` field."""
+    from .lane_graph import lane_graph_from_json_dict
+
+    d = _read_json(path)
+    metric = scene_from_json_dict(d, path)
+    try:
+        graph = lane_graph_from_json_dict(d)
+    except ValueError as e:
+        field, _, reason = str(e).partition(": ")
+        raise SceneFormatError(path, field if reason else "lane_graph", reason or field) from None
+    return metric, graph
+
+
+def _read_json(path: str) -> Any:
     raw = read_regular_file(path, MAX_JSON_BYTES, lambda reason: SceneFormatError(path, "<file>", reason))
     try:
         text = raw.decode("utf-8")
@@ -353,11 +373,14 @@ def load_scene_json(path: str) -> MetricScene:
         raise SceneFormatError(path, "<file>", f"not valid JSON (line {e.lineno}: {e.msg}; truncated?)") from None
     except RecursionError:  # _check_depth bounds it; kept for safety
         raise SceneFormatError(path, "<file>", "nested too deeply") from None
-    return scene_from_json_dict(d, path)
+    return d
 
 
-def scene_to_json_dict(m: MetricScene) -> Dict[str, Any]:
-    """Export a MetricScene as pdm-scene/1 (objects at 0.1 s, 51 frames; polygons already radius-filtered)."""
+def scene_to_json_dict(m: MetricScene, lane_graph: Any = None) -> Dict[str, Any]:
+    """Export a MetricScene as pdm-scene/1 (objects at 0.1 s, 51 frames; polygons already radius-filtered).
+    ``lane_graph`` (scenes/lane_graph.py ``LaneGraph``, optional) becomes the top-level ``lane_graph`` block; its
+    polygons the radius-filtered map lacks are appended to ``map.polygons`` (``lane_graph_map_polygons``), where
+    the importer's drivable map leaves them out again."""
     polys = []
     for tok, layer, rb, ext in zip(m.map.tokens, m.map.layers, m.map.roadblock_ids, m.map.exteriors):
         e = {"token": tok, "layer": layer, "exterior": np.asarray(ext).tolist()}
@@ -432,6 +455,11 @@ def scene_to_json_dict(m: MetricScene) -> Dict[str, Any]:
         from .v2_block import v2_block_to_json
 
         out["navsim_v2"] = v2_block_to_json(m.v2)
+    if lane_graph is not None:
+        from .lane_graph import LANE_GRAPH_KEY, lane_graph_map_polygons, lane_graph_to_json
+
+        polys.extend(lane_graph_map_polygons(lane_graph, polys))
+        out[LANE_GRAPH_KEY] = lane_graph_to_json(lane_graph)
     return out
 
 
@@ -444,8 +472,8 @@ def load_metric_scene(path: str) -> MetricScene:
     return load_scene(path, with_sensors=False).metric
 
 
-def save_scene_json(path: str, m: MetricScene) -> None:
-    """Write a MetricScene as a pdm-scene/1 JSON file (atomically)."""
+def save_scene_json(path: str, m: MetricScene, lane_graph: Any = None) -> None:
+    """Write a MetricScene (and its optional lane graph) as a pdm-scene/1 JSON file (atomically)."""
     from ..common.atomic import atomic_write_json
 
-    atomic_write_json(path, scene_to_json_dict(m))
+    atomic_write_json(path, scene_to_json_dict(m, lane_graph))
