@@ -19,7 +19,7 @@ def _check_outputs(a) -> None:
     from ..common.outputs import check_output_dir
     from ..evaluation.evaluate import CSV_NAME, FAILURES_NAME, SUMMARY_NAME
 
-    inputs = [a.scenes, a.checkpoint] + [s for s in a.agent if s not in BUILTIN_AGENTS]
+    inputs = [a.scenes, a.checkpoint, a.two_stage] + [s for s in a.agent if s not in BUILTIN_AGENTS]
     outs = (
         [a.out]
         if len(a.agent) == 1
@@ -34,6 +34,13 @@ def _check_outputs(a) -> None:
 def _cmd_evaluate(a) -> int:
     from ..evaluation.runs import evaluate_agents
 
+    if a.two_stage:
+        if a.metric_set == "v1.1":
+            raise ValueError("--two-stage: the two-stage (navhard) evaluation is NAVSIM v2's; use --metric-set v2")
+        a.metric_set = "v2"
+    elif a.traffic is not None:
+        raise ValueError("--traffic: only with --two-stage (the one-stage evaluation replays the log, as NAVSIM's)")
+    a.metric_set = a.metric_set or "v1.1"
     _check_outputs(a)
 
     def skip(spec, e) -> None:
@@ -48,6 +55,8 @@ def _cmd_evaluate(a) -> int:
         progress=not a.quiet,
         on_skip=skip,
         metric_set=a.metric_set,
+        two_stage=a.two_stage,
+        traffic=a.traffic,
     )
     if not run.evaluated:
         return NOTHING_RAN
@@ -72,8 +81,21 @@ def register(sub) -> None:
     e.add_argument(
         "--metric-set",
         choices=("v1.1", "v2"),
-        default="v1.1",
-        help="NAVSIM v1.1 PDMS (default) or NAVSIM v2 EPDMS, one stage (NAVSIM v2's one-stage CSV columns)",
+        default=None,
+        help="NAVSIM v1.1 PDMS (default) or NAVSIM v2 EPDMS, one stage (NAVSIM v2's one-stage CSV columns); "
+        "v2 with --two-stage",
+    )
+    e.add_argument(
+        "--two-stage",
+        metavar="MAPPING",
+        help="NAVSIM v2's two-stage (navhard) evaluation: a YAML / JSON file with reactive_all_mapping "
+        "(NAVSIM's split config works; docs/evaluation.md); the CSV gets NAVSIM run_pdm_score.py's stage columns",
+    )
+    e.add_argument(
+        "--traffic",
+        choices=("reactive", "non_reactive"),
+        default=None,
+        help="with --two-stage: traffic agents of both stages, reactive IDM (default, as NAVSIM) or log replay",
     )
     e.add_argument("--fail-on-invalid", action="store_true", help="exit status 1 when any token failed")
     e.add_argument("--quiet", action="store_true", help="no progress bar")

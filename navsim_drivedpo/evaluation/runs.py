@@ -28,11 +28,15 @@ def evaluate_agents(
     progress: bool = False,
     on_skip=None,
     metric_set: Optional[str] = None,
+    two_stage: Optional[str] = None,
+    traffic: Optional[str] = None,
 ) -> AgentsRun:
     """Evaluate several agents (builtin names or YAMLs) on ``scenes``: one sub-folder of ``out_dir`` each (named after
     the builtin or the YAML file), or ``out_dir`` itself for one agent. An unavailable agent is skipped (reported
-    through ``on_skip(spec, error)``); the others still run."""
+    through ``on_skip(spec, error)``); the others still run. ``two_stage``: a mapping file, NAVSIM v2's two-stage
+    evaluation (:func:`~.evaluate_two_stage.evaluate_two_stage`, ``traffic`` reactive by default) instead."""
     from .evaluate import evaluate_agent
+    from .evaluate_two_stage import evaluate_two_stage
 
     specs = list(specs)
     if checkpoint and len(specs) > 1:
@@ -48,7 +52,12 @@ def evaluate_agents(
             if on_skip is not None:
                 on_skip(spec, e)
             continue
-        df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True, metric_set=metric_set)
+        if two_stage:
+            df = evaluate_two_stage(
+                agent, scenes, two_stage, out, split=split, traffic=traffic or "reactive", progress=progress
+            )
+        else:
+            df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True, metric_set=metric_set)
         run.evaluated.append(spec)
         if df.attrs.get("failures"):
             run.with_failures.append(spec)

@@ -165,7 +165,13 @@ def score_columns(df: pd.DataFrame) -> List[str]:
 def two_stage_table(score_df: pd.DataFrame, mappings: Mapping) -> pd.DataFrame:
     """The two-stage CSV table of ``run_pdm_score.main``: per token ``token, valid, <col>_stage_one ...,
     <col>_stage_two ..., score`` and the rows extended_pdm_score_stage_one / _stage_two / _combined."""
-    df = compute_final_scores(create_scene_aggregators(mappings, score_df))
+    return stage_table(compute_final_scores(create_scene_aggregators(mappings, score_df)), mappings)
+
+
+def stage_table(df: pd.DataFrame, mappings: Mapping, valid: bool = True) -> pd.DataFrame:
+    """``run_pdm_score.main`` after the final scores: the per-token stage columns and the three summary rows
+    (their ``valid`` = ``valid``, NAVSIM's ``pseudo_closed_loop_valid``) of a table with ``frame_type``,
+    ``weight``, the metric columns, EC and ``score``."""
     cols = score_columns(df)
     combined, st1, st2 = calculate_individual_mapping_scores(df[cols + ["token", "weight"]], mappings)
     original = df["frame_type"].astype(str).str.lower().str.endswith("original")
@@ -183,7 +189,7 @@ def two_stage_table(score_df: pd.DataFrame, mappings: Mapping) -> pd.DataFrame:
     for token, parts in zip(SUMMARY_TOKENS, ((st1, "one"), (st2, "two"), (None, None))):
         r = pd.Series(index=df.columns, dtype=object)
         r["token"] = token
-        r["valid"] = True
+        r["valid"] = valid
         if token == "extended_pdm_score_combined":
             r["score"] = combined["score"]
             for src, suffix in ((st1, "one"), (st2, "two")):

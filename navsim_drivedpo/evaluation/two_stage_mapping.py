@@ -1,0 +1,124 @@
+"""The two-stage (navhard) mapping file: which original frames pair up, and their second-stage frames.
+
+NAVSIM v2.2 keeps it in the split config as ``reactive_all_mapping`` (e.g.
+``train_test_split/navhard_two_stage.yaml``), a list of triples::
+
+    reactive_all_mapping:
+    - - <now_token>                 # original frame
+      - <previous_token>            # the original frame 0.5 s earlier in the same log
+      - - [<now2_token>, <previous2_token>]   # second-stage (synthetic) pairs, 0.5 s apart
+        - [...]
+
+:func:`read_mapping` reads that key from a YAML file (NAVSIM's split config itself works) or from a JSON file
+of the same shape, and returns NAVSIM's in-memory form ``{(now, previous): [(now2, previous2), ...]}``
+(:data:`navsim_drivedpo.evaluation.two_stage.Mapping`). As in NAVSIM's ``main``, a later triple with the same
+(now, previous) replaces an earlier one. Every malformed entry is a :class:`MappingFormatError` naming the file,
+the field (``reactive_all_mapping[i][2][j]``) and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Dict, Iterable, List, Optional, Set, Tuple
+
+from ..common.errors import SceneFormatError
+
+MAPPING_KEY = "reactive_all_mapping"
+Mapping = Dict[Tuple[str, str], List[Tuple[str, str]]]
+
+
+class MappingFormatError(SceneFormatError):
+    """A two-stage mapping file is malformed (file, field, reason in one line)."""
+
+
+def _token(path: str, field: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, (str, int)):
+        raise MappingFormatError(path, field, f"expected a token (string), got {type(value).__name__}")
+    tok = str(value)
+    if not tok:
+        raise MappingFormatError(path, field, "empty token")
+    return tok
+
+
+def parse_mapping(raw: Any, path: str = "<mapping>") -> Mapping:
+    """NAVSIM's ``all_mappings`` of a parsed ``reactive_all_mapping`` list (see the module docstring)."""
+    if not isinstance(raw, list):
+        got = type(raw).__name__
+        raise MappingFormatError(path, MAPPING_KEY, f"expected a list of [now, previous, pairs], got {got}")
+    out: Mapping = {}
+    for i, item in enumerate(raw):
+        field = f"{MAPPING_KEY}[{i}]"
+        if not isinstance(item, (list, tuple)) or len(item) != 3:
+            raise MappingFormatError(path, field, "expected [now_token, previous_token, [[now2, previous2], ...]]")
+        now = _token(path, field + "[0]", item[0])
+        prev = _token(path, field + "[1]", item[1])
+        if now == prev:
+            raise MappingFormatError(path, field, f"now and previous are the same token {now!r}")
+        pairs = item[2]
+        if not isinstance(pairs, (list, tuple)):
+            raise MappingFormatError(path, field + "[2]", f"expected a list of pairs, got {type(pairs).__name__}")
+        second: List[Tuple[str, str]] = []
+        for j, pair in enumerate(pairs):
+            pf = f"{field}[2][{j}]"
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                raise MappingFormatError(path, pf, "expected [now2_token, previous2_token]")
+            second.append((_token(path, pf + "[0]", pair[0]), _token(path, pf + "[1]", pair[1])))
+        if not second:
+            raise MappingFormatError(path, field + "[2]", "no second-stage pairs (the stage-two mean would be NaN)")
+        out[(now, prev)] = second
+    if not out:
+        raise MappingFormatError(path, MAPPING_KEY, "empty: no (now, previous) pair")
+    return out
+
+
+def read_mapping(path: str) -> Mapping:
+    """The mapping of a YAML (``*.yaml`` / ``*.yml``: NAVSIM's split config) or JSON file with a top-level
+    ``reactive_all_mapping`` list."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--two-stage: {path} not found")
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    if path.lower().endswith((".yaml", ".yml")):
+        import yaml
+
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise MappingFormatError(path, "<document>", f"not valid YAML ({str(e).splitlines()[0]})") from None
+    else:
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise MappingFormatError(path, "<document>", f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or MAPPING_KEY not in doc:
+        raise MappingFormatError(path, MAPPING_KEY, "missing (expected a top-level key, as in NAVSIM's split configs)")
+    return parse_mapping(doc[MAPPING_KEY], path)
+
+
+def mapping_to_yaml_list(mapping: Mapping) -> List[Any]:
+    """The ``reactive_all_mapping`` list of a mapping (for writing a split config)."""
+    return [[now, prev, [[a, b] for a, b in pairs]] for (now, prev), pairs in mapping.items()]
+
+
+def restrict_mapping(mapping: Mapping, original_tokens: Optional[Iterable[str]]) -> Mapping:
+    """NAVSIM ``main``: keep the pairs whose now OR previous token is among ``original_tokens`` (all when None)."""
+    if original_tokens is None:
+        return dict(mapping)
+    keep: Set[str] = set(original_tokens)
+    return {k: v for k, v in mapping.items() if k[0] in keep or k[1] in keep}
+
+
+def stage_of_tokens(mapping: Mapping) -> Dict[str, str]:
+    """``{token: "original" | "synthetic"}`` by the token's place in the mapping (stage one: now / previous;
+    stage two: the pairs). A token in both places is an error (NAVSIM would score it once, in one stage)."""
+    stage: Dict[str, str] = {}
+    for (now, prev), pairs in mapping.items():
+        stage[now] = stage[prev] = "original"
+    for (now, prev), pairs in mapping.items():
+        for a, b in pairs:
+            for t in (a, b):
+                if stage.get(t) == "original":
+                    raise ValueError(f"token {t!r} is both a stage-one and a stage-two frame of the mapping")
+                stage[t] = "synthetic"
+    return stage
