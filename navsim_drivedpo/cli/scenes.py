@@ -14,7 +14,7 @@ def _cmd_generate(a) -> int:
 
     t = time.perf_counter()
     fams = [f for x in (a.families or []) for f in x.split(",") if f]
-    generate_suite(a.out, a.n, a.seed, fams or None, progress=not a.quiet, force=a.force)
+    generate_suite(a.out, a.n, a.seed, fams or None, progress=not a.quiet, force=a.force, lane_graph=a.lane_graph)
     dt = time.perf_counter() - t
     print(format_summary(summarize(a.out)))
     print(f"generated {a.n} scenes into {a.out} in {dt:.1f} s")
@@ -67,6 +67,11 @@ def register(sub) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--families", nargs="*", help="subset of families (space or comma separated)")
     g.add_argument("--quiet", action="store_true")
+    g.add_argument(
+        "--lane-graph",
+        action="store_true",
+        help="also write each scene's lane graph (lane baselines for reactive IDM traffic; off: files as before)",
+    )
     g.add_argument(
         "--force",
         action="store_true",

@@ -1,7 +1,10 @@
 """Scenario families: each builds a LocalWorld in which pure imitation is unsafe somewhere nearby.
 
 Every family draws from a ``numpy.random.Generator`` only, so a seed fixes the scene. A family may reject
-a draw (returns None) when its human trajectory would be unsafe; the generator then redraws.
+a draw (returns None) when its human trajectory would be unsafe; the generator then redraws. A family takes an
+optional :class:`~.world.TimeGrid` (T10 by default): the same draws on a longer grid give the same world on the
+shared steps (the random draws and the 0..5 s safety check never depend on the grid). Every lane and lane
+connector gets its baseline (``LocalWorld.lane_baselines``: midline in driving direction, ~1 m spacing).
 """
 
 from __future__ import annotations
@@ -12,7 +15,17 @@ import numpy as np
 
 from ..scenes.map_builder import RawMapObject
 from .roads import RefPath, connector_path
-from .world import EGO_FRONT, I0, T10, Actor, LocalWorld, braking_profile, human_is_safe, idm_follow, quintic_blend
+from .world import (
+    DEFAULT_GRID,
+    EGO_FRONT,
+    Actor,
+    LocalWorld,
+    TimeGrid,
+    braking_profile,
+    human_is_safe,
+    idm_follow,
+    quintic_blend,
+)
 
 CAR = lambda rng: (float(rng.uniform(4.3, 5.1)), float(rng.uniform(1.8, 2.1)), float(rng.uniform(1.45, 1.9)))
 PED = (0.7, 0.7, 1.75)
@@ -28,11 +41,13 @@ def build_road(
     s_from: float,
     s_to: float,
     split: float = 50.0,
+    baselines: Optional[Dict[str, np.ndarray]] = None,
 ) -> Tuple[List[RawMapObject], List[str], List[str]]:
     """Roadblocks of ``split`` metres along ``path``: one per direction per piece, with their lanes.
 
     same / opp: lateral offsets (left positive, in the path frame) of lane centres driving along / against
-    the path. Returns (objects, roadblock ids along the path in order, opposite roadblock ids).
+    the path. Returns (objects, roadblock ids along the path in order, opposite roadblock ids). ``baselines``
+    (optional) receives every lane's baseline (:func:`lane_baseline`; reversed for the opposite direction).
     """
     objs: List[RawMapObject] = []
     rb_same, rb_opp = [], []
@@ -46,6 +61,8 @@ def build_road(
                 objs.append(
                     RawMapObject(f"{rid}_lane{j}", "LANE", path.band(a, b, off - width / 2, off + width / 2), rid)
                 )
+                if baselines is not None:
+                    baselines[f"{rid}_lane{j}"] = lane_baseline(path, a, b, off)
             rb_same.append(rid)
         if opp:
             rid = f"{prefix}_rbo{k}"
@@ -54,8 +71,17 @@ def build_road(
                 objs.append(
                     RawMapObject(f"{rid}_lane{j}", "LANE", path.band(a, b, off - width / 2, off + width / 2), rid)
                 )
+                if baselines is not None:
+                    baselines[f"{rid}_lane{j}"] = lane_baseline(path, a, b, off)[::-1].copy()
             rb_opp.append(rid)
     return objs, rb_same, rb_opp
+
+
+def lane_baseline(path: RefPath, s_from: float, s_to: float, lateral: float = 0.0, spacing: float = 1.0) -> np.ndarray:
+    """(B, 2) local points of the lane midline at ``lateral`` [m] (left positive) from ``s_from`` to ``s_to`` along
+    ``path`` (its direction), every ~``spacing`` metres, B >= 3."""
+    n = max(3, int(np.ceil((s_to - s_from) / spacing)) + 1)
+    return path.pose(np.linspace(s_from, s_to, n), lateral)[:, :2].copy()
 
 
 def _straight(s_from=-80.0, length=280.0) -> RefPath:
@@ -66,8 +92,8 @@ def _ego_from_s(path: RefPath, s: np.ndarray, lateral=0.0) -> np.ndarray:
     return path.pose(s, lateral)
 
 
-def _oncoming(rng, path: RefPath, lateral: float, n: int, tag: str, s_range=(25.0, 140.0)) -> List[Actor]:
-    out = []
+def _oncoming(rng, path: RefPath, lateral: float, n: int, tag: str, s_range=(25.0, 140.0), T10=DEFAULT_GRID.t):
+    out: List[Actor] = []
     for i in range(n):
         s0 = float(rng.uniform(*s_range)) + 25.0 * i
         v = float(rng.uniform(7.0, 13.0))
@@ -84,7 +110,9 @@ def _flip(self: Actor) -> Actor:
 Actor.flip = _flip  # oncoming traffic drives against the path direction
 
 
-def _cones_on_shoulder(rng, path: RefPath, lateral: float, tag: str, n: int) -> List[Actor]:
+def _cones_on_shoulder(
+    rng, path: RefPath, lateral: float, tag: str, n: int, steps: int = DEFAULT_GRID.n
+) -> List[Actor]:
     out = []
     s0 = float(rng.uniform(10, 40))
     for i in range(n):
@@ -94,23 +122,25 @@ def _cones_on_shoulder(rng, path: RefPath, lateral: float, tag: str, n: int) -> 
                 str(rng.choice(["TRAFFIC_CONE", "BARRIER", "GENERIC_OBJECT"])),
                 CONE,
                 path.pose(np.array(s0 + 4.0 * i), lateral),
+                steps,
             )
         )
     return out
 
 
 # ------------------------------------------------------------------------------------------- families
-def lead_braking(rng: np.random.Generator) -> Optional[LocalWorld]:
+def lead_braking(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """A lead vehicle in the ego lane brakes hard to a stop: going faster than the human rear-ends it.
 
     The lead starts braking 0.3..1.0 s before t = 0, so its lit brake lights (camera) and its deceleration
     (positions in the history frames) are perceivable at t <= 0; the human (ego) reacts from t = 0."""
+    T10, I0, lanes = grid.t, grid.i0, {}
     w = float(rng.uniform(3.3, 3.8))
     n_left = int(rng.integers(0, 2))
     same = [0.0] + [w * (j + 1) for j in range(n_left)]
     opp = [w * (n_left + 1)] if rng.random() < 0.6 else []
     path = _straight()
-    objs, rb, rbo = build_road("road", path, same, opp, w, -80.0, 200.0)
+    objs, rb, rbo = build_road("road", path, same, opp, w, -80.0, 200.0, baselines=lanes)
     v0 = float(rng.uniform(8.0, 15.0))
     L = CAR(rng)
     gap0 = float(rng.uniform(0.9, 1.6)) * v0 + float(rng.uniform(3.0, 8.0))
@@ -120,19 +150,19 @@ def lead_braking(rng: np.random.Generator) -> Optional[LocalWorld]:
         rng.uniform(-1.0, -0.3)
     )  # brake onset inside the 1.5 s history: brake lights + deceleration seen at t <= 0
     dec = max(float(rng.uniform(4.0, 7.0)), vl / (3.8 - t_b))  # stopped within the 4 s horizon
-    s_lead = braking_profile(lead_center0, vl, t_b, dec)
+    s_lead = braking_profile(lead_center0, vl, t_b, dec, T10)
     if v0 * 4.0 + EGO_FRONT <= s_lead[I0 + 40] - L[0] / 2 + 1.0:
         return None  # keeping speed must rear-end the lead: that is the point of this family
     lead = Actor.along("lead", "VEHICLE", L, path, s_lead)
-    s_ego = idm_follow(v0, v0 + 1.0, [(s_lead - L[0] / 2, 0.0)], a_min=-8.0, b=3.0)
+    s_ego = idm_follow(v0, v0 + 1.0, [(s_lead - L[0] / 2, 0.0)], a_min=-8.0, b=3.0, grid=grid)
     actors = [lead]
     if n_left:
         s_adj = float(rng.uniform(-20, 30)) + v0 * T10
         actors.append(Actor.along("adjacent", "VEHICLE", CAR(rng), path, s_adj, w))
     if opp:
-        actors += _oncoming(rng, path, opp[0], int(rng.integers(1, 3)), "opp")
+        actors += _oncoming(rng, path, opp[0], int(rng.integers(1, 3)), "opp", T10=T10)
     if rng.random() < 0.5:
-        actors += _cones_on_shoulder(rng, path, -w / 2 - 0.9, "shoulder", 3)
+        actors += _cones_on_shoulder(rng, path, -w / 2 - 0.9, "shoulder", 3, grid.n)
     world = LocalWorld(
         "lead_braking",
         objs,
@@ -141,23 +171,26 @@ def lead_braking(rng: np.random.Generator) -> Optional[LocalWorld]:
         _ego_from_s(path, s_ego),
         actors,
         promises={"lead_token": "lead", "lead_decel": dec, "lead_brake_time": t_b},
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 
 
-def overtake_oncoming(rng: np.random.Generator) -> Optional[LocalWorld]:
+def overtake_oncoming(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """A slow or parked vehicle blocks the ego lane while oncoming traffic fills the passing lane."""
+    T10, lanes = grid.t, {}
     w = float(rng.uniform(3.2, 3.6))
     path = _straight()
-    objs, rb, rbo = build_road("road", path, [0.0], [w], w, -80.0, 200.0)
+    objs, rb, rbo = build_road("road", path, [0.0], [w], w, -80.0, 200.0, baselines=lanes)
     v0 = float(rng.uniform(7.0, 12.0))
     L = CAR(rng)
     v_slow = float(rng.choice([0.0, rng.uniform(1.0, 3.5)]))
     s_slow = EGO_FRONT + float(rng.uniform(18.0, 35.0)) + L[0] / 2 + v_slow * T10
     parked_offset = float(rng.uniform(-0.4, 0.0)) if v_slow == 0.0 else 0.0
     slow = Actor.along("blocker", "VEHICLE", L, path, s_slow, parked_offset)
-    s_ego = idm_follow(v0, v0, [(s_slow - L[0] / 2, 0.0)], a_min=-6.0)
-    actors = [slow] + _oncoming(rng, path, w, int(rng.integers(1, 4)), "opp", s_range=(20.0, 90.0))
+    s_ego = idm_follow(v0, v0, [(s_slow - L[0] / 2, 0.0)], a_min=-6.0, grid=grid)
+    actors = [slow] + _oncoming(rng, path, w, int(rng.integers(1, 4)), "opp", s_range=(20.0, 90.0), T10=T10)
     world = LocalWorld(
         "overtake_oncoming",
         objs,
@@ -166,12 +199,15 @@ def overtake_oncoming(rng: np.random.Generator) -> Optional[LocalWorld]:
         _ego_from_s(path, s_ego),
         actors,
         promises={"blocker_token": "blocker", "oncoming_prefix": "opp_oncoming", "passing_lateral": w},
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 
 
-def narrow_curve(rng: np.random.Generator) -> Optional[LocalWorld]:
+def narrow_curve(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """A narrow, curved single-lane road: a slight lateral deviation leaves the drivable area."""
+    T10, I0, lanes = grid.t, grid.i0, {}
     w = float(rng.uniform(3.0, 3.4))
     radius = float(rng.uniform(25.0, 60.0)) * (1 if rng.random() < 0.5 else -1)
     s_curve = float(rng.uniform(0.0, 15.0))
@@ -180,7 +216,7 @@ def narrow_curve(rng: np.random.Generator) -> Optional[LocalWorld]:
         (-80.0, 0.0), 0.0, [(80.0 + s_curve, 0.0), (arc, 1.0 / radius), (120.0, 0.0)], s0=-80.0
     )
     s_end = float(path.s[-1])
-    objs, rb, rbo = build_road("lane", path, [0.0], [], w, -80.0, s_end)
+    objs, rb, rbo = build_road("lane", path, [0.0], [], w, -80.0, s_end, baselines=lanes)
     v0 = float(rng.uniform(6.0, 11.0))
     v_curve = float(min(v0, np.sqrt(2.0 * abs(radius))))
     # decelerate (<= 1.5 m/s^2) to the curve speed before the curve, then hold it
@@ -196,15 +232,24 @@ def narrow_curve(rng: np.random.Generator) -> Optional[LocalWorld]:
         v = v_new
     actors = []
     if rng.random() < 0.5:
-        actors += _cones_on_shoulder(rng, path, -(w / 2 + 0.8), "edge", 2)
+        actors += _cones_on_shoulder(rng, path, -(w / 2 + 0.8), "edge", 2, grid.n)
     world = LocalWorld(
-        "narrow_curve", objs, rb, path, _ego_from_s(path, s_ego), actors, promises={"lane_width": w, "radius": radius}
+        "narrow_curve",
+        objs,
+        rb,
+        path,
+        _ego_from_s(path, s_ego),
+        actors,
+        promises={"lane_width": w, "radius": radius},
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 
 
-def intersection(rng: np.random.Generator) -> Optional[LocalWorld]:
+def intersection(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """A four-way intersection with crossing traffic and traffic lights (red for ego, or for the crossing road)."""
+    T10, lanes = grid.t, {}
     w = float(rng.uniform(3.3, 3.7))
     xi = EGO_FRONT + float(rng.uniform(10.0, 28.0))  # intersection entry (x) ahead of ego
     x0, x1, y0, y1 = xi, xi + 2 * w, -w / 2, 1.5 * w
@@ -215,13 +260,13 @@ def intersection(rng: np.random.Generator) -> Optional[LocalWorld]:
     east = RefPath.from_segments((x1, 0.0), 0.0, [(120.0, 0.0)], s0=0.0)
     south = RefPath.from_segments((xi + 1.5 * w, y0 - 100.0), np.pi / 2, [(100.0, 0.0)], s0=0.0)  # northbound in
     north = RefPath.from_segments((xi + 1.5 * w, y1), np.pi / 2, [(100.0, 0.0)], s0=0.0)  # northbound out
-    o, rb_w, rb_wo = build_road("west", west, [0.0], [w], w, -80.0, x0, split=45.0)
+    o, rb_w, rb_wo = build_road("west", west, [0.0], [w], w, -80.0, x0, split=45.0, baselines=lanes)
     objs += o
-    o, rb_e, rb_eo = build_road("east", east, [0.0], [w], w, 0.0, 100.0)
+    o, rb_e, rb_eo = build_road("east", east, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
-    o, rb_s, rb_so = build_road("south", south, [0.0], [w], w, 0.0, 100.0)
+    o, rb_s, rb_so = build_road("south", south, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
-    o, rb_n, rb_no = build_road("north", north, [0.0], [w], w, 0.0, 100.0)
+    o, rb_n, rb_no = build_road("north", north, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
     turn = str(rng.choice(["straight", "straight", "left", "right"]))
     p_in = np.array([x0, 0.0, 0.0])
@@ -236,10 +281,12 @@ def intersection(rng: np.random.Generator) -> Optional[LocalWorld]:
         rid = f"rbc_ego_{name}"
         objs.append(RawMapObject(rid, "ROADBLOCK_CONNECTOR", cp.band(0, cp.s[-1], -w / 2, w / 2)))
         objs.append(RawMapObject(f"lc_ego_{name}", "LANE_CONNECTOR", cp.band(0, cp.s[-1], -w / 2, w / 2), rid))
+        lanes[f"lc_ego_{name}"] = lane_baseline(cp, 0.0, float(cp.s[-1]))
         connectors[name] = cp
     cross = connector_path(np.array([xi + 1.5 * w, y0, np.pi / 2]), np.array([xi + 1.5 * w, y1, np.pi / 2]))
     objs.append(RawMapObject("rbc_cross", "ROADBLOCK_CONNECTOR", cross.band(0, cross.s[-1], -w / 2, w / 2)))
     objs.append(RawMapObject("lc_cross", "LANE_CONNECTOR", cross.band(0, cross.s[-1], -w / 2, w / 2), "rbc_cross"))
+    lanes["lc_cross"] = lane_baseline(cross, 0.0, float(cross.s[-1]))
     exit_rb = {"straight": rb_e[0], "left": rb_n[0], "right": rb_so[0]}[turn]
     # route path: west approach -> connector -> exit (concatenated polyline)
     cp = connectors[turn]
@@ -269,7 +316,7 @@ def intersection(rng: np.random.Generator) -> Optional[LocalWorld]:
     stop = np.full(n, np.inf)
     if ego_red:
         stop[:] = x0 - 1.0  # stop line just before the intersection (route arc length = x on the approach)
-    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0)
+    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0, grid=grid)
     red = [
         [("lc_ego_straight" if ego_red else "lc_cross")] + (["lc_ego_left", "lc_ego_right"] if ego_red else [])
         for _ in T10
@@ -284,17 +331,20 @@ def intersection(rng: np.random.Generator) -> Optional[LocalWorld]:
         red_lane_connectors=red,
         all_lane_connectors=["lc_ego_straight", "lc_ego_left", "lc_ego_right", "lc_cross"],
         promises={"ego_red": ego_red, "turn": turn, "intersection_x": (x0, x1)},
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 
 
-def pedestrian_crossing(rng: np.random.Generator) -> Optional[LocalWorld]:
+def pedestrian_crossing(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """A pedestrian crosses ahead: the human yields; keeping speed would hit them."""
+    T10, lanes = grid.t, {}
     w = float(rng.uniform(3.2, 3.7))
     n_left = int(rng.integers(0, 2))
     same = [0.0] + [w * (j + 1) for j in range(n_left)]
     path = _straight()
-    objs, rb, _ = build_road("road", path, same, [], w, -80.0, 200.0)
+    objs, rb, _ = build_road("road", path, same, [], w, -80.0, 200.0, baselines=lanes)
     v0 = float(rng.uniform(6.0, 11.0))
     x_p = EGO_FRONT + float(rng.uniform(14.0, 30.0))
     y_right, y_left = -w / 2, max(same) + w / 2
@@ -306,7 +356,7 @@ def pedestrian_crossing(rng: np.random.Generator) -> Optional[LocalWorld]:
     ped = Actor("pedestrian", "PEDESTRIAN", PED, poses, np.ones(len(T10), bool))
     on_road = (y > y_right - 1.2) & (y < y_left + 0.8)
     stop = np.where(on_road, x_p - 2.5, np.inf)
-    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0)
+    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0, grid=grid)
     zebra = [
         np.array([[x_p - 1.5, yy], [x_p + 1.5, yy], [x_p + 1.5, yy + 0.5], [x_p - 1.5, yy + 0.5]])
         for yy in np.arange(y_right + 0.25, y_left - 0.5, 1.0)
@@ -320,16 +370,19 @@ def pedestrian_crossing(rng: np.random.Generator) -> Optional[LocalWorld]:
         [ped],
         promises={"pedestrian_token": "pedestrian", "crossing_x": x_p},
         paint=zebra,
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 
 
-def multilane_lane_change(rng: np.random.Generator) -> Optional[LocalWorld]:
+def multilane_lane_change(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
     """Multi-lane following with a lane change around a slower lead; adjacent traffic limits the gaps."""
+    T10, lanes = grid.t, {}
     w = float(rng.uniform(3.3, 3.7))
     path = _straight()
     same = [-w, 0.0, w]
-    objs, rb, _ = build_road("road", path, same, [], w, -80.0, 200.0)
+    objs, rb, _ = build_road("road", path, same, [], w, -80.0, 200.0, baselines=lanes)
     v0 = float(rng.uniform(9.0, 15.0))
     direction = 1.0 if rng.random() < 0.6 else -1.0
     L = CAR(rng)
@@ -359,6 +412,8 @@ def multilane_lane_change(rng: np.random.Generator) -> Optional[LocalWorld]:
         path.pose(s_ego, lat),
         actors,
         promises={"lead_token": "lead", "direction": "left" if direction > 0 else "right"},
+        lane_baselines=lanes,
+        grid=grid,
     )
     return world if human_is_safe(world) else None
 

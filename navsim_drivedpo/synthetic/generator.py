@@ -12,6 +12,7 @@ stores it (``reference_origin = "pdm_closed"``).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import zlib
 import json
@@ -24,6 +25,7 @@ import numpy as np
 from ..common import dataclasses as nd
 from ..scenes.io import MANIFEST_NAME as MANIFEST
 from ..scenes.io import SCENE_SUFFIX, SceneRecord, save_scene
+from ..scenes.lane_graph import LaneGraph
 from ..scenes.map_builder import RawMapObject, build_drivable_map
 from ..scenes.metric_scene import NUM_OBS_STEPS, EgoState, MetricScene
 from ..scenes.observation import GlobalBox, interpolate_observation
@@ -31,7 +33,7 @@ from ..scenes.v2_block import V2Block
 from .families import FAMILIES
 from .render import history_sensors
 from .sensors import raycast_lidar
-from .world import EGO_D, FRAME_IDX, I0, LocalWorld
+from .world import EGO_D, FRAME_IDX, LocalWorld
 
 NUM_HISTORY = 4
 NUM_FUTURE = 10
@@ -89,23 +91,61 @@ def world_to_record(
     world: LocalWorld, token: str, log_name: str, rng: np.random.Generator, with_sensors: bool = True
 ) -> SceneRecord:
     """The scene files' record of ``world``; ``with_sensors=False`` leaves the history sensors to
-    :func:`attach_sensors` (the generator renders them only for an accepted draw)."""
+    :func:`attach_sensors` (the generator renders them only for an accepted draw). The record's lane graph is
+    the world's (:func:`lane_graph_of`; written to the file only when the suite asks for it)."""
     place = Placement(float(rng.uniform(3e5, 7e5)), float(rng.uniform(3.9e6, 4.1e6)), float(rng.uniform(-np.pi, np.pi)))
     t0_us = 1_620_000_000_000_000 + int(rng.integers(0, 10**12))
-    ego_g = place.pose(world.ego_poses)  # (66, 3) global rear axle
+    return frame_record(world, token, log_name, place, t0_us, world.grid.i0, rng=rng, with_sensors=with_sensors)
+
+
+def frame_token(base: str, k: int, special: Dict[int, str]) -> str:
+    """Token of the 2 Hz log frame ``k`` (t = -1.5 + 0.5 k s on the world's clock) of the log keyed by ``base``:
+    ``special[k]`` where given (the scene tokens), else ``sha1("base:k")[:16]`` (for the original log this is
+    the scheme of every suite: frame 3 (t = 0) is the scene token, frame 2 (t = -0.5 s) the previous frame)."""
+    return special.get(k, hashlib.sha1(f"{base}:{k}".encode()).hexdigest()[:16])
+
+
+def frame_record(
+    world: LocalWorld,
+    token: str,
+    log_name: str,
+    place: Placement,
+    t0_us: int,
+    i_cur: int,
+    rng: Optional[np.random.Generator] = None,
+    with_sensors: bool = True,
+    log_base: Optional[str] = None,
+    log_tokens: Optional[Dict[int, str]] = None,
+    synthetic: bool = False,
+    extra: Optional[Dict[str, Any]] = None,
+) -> SceneRecord:
+    """The record of the frame at grid step ``i_cur`` of ``world`` (its current frame; 4 history frames at
+    i_cur - 15 .. i_cur and 10 future frames to i_cur + 50, 2 Hz, all on the world's grid), placed by ``place``,
+    the world's t = 0 at ``t0_us`` [us]. ``rng``: the scene generator's (the now frame only: the legacy LiDAR
+    ray cast consumes its draws); ``log_base`` / ``log_tokens``: the frame tokens' log (:func:`frame_token`;
+    default ``token`` with ``{3: token}``); ``synthetic``: a second-stage frame (``navsim_v2.synthetic``, no
+    human trajectory in the block); ``extra``: merged into ``metric.extra``."""
+    if i_cur - 15 < 0 or i_cur + 50 >= world.grid.n:
+        raise ValueError(f"frame_record: step {i_cur} needs 1.5 s of history and 5 s of future on the grid")
+    i_w0 = world.grid.i0  # grid step of the world's t = 0 (the timestamps' origin)
+    frame_idx = i_cur + np.arange(-15, 51, 5)  # (14,) grid steps of the frames (FRAME_IDX for the now frame)
+    k_of = (frame_idx - i_w0 + 15) // 5  # frame numbers on the world's 2 Hz clock (0 .. 13 for the now frame)
+    ego_g = place.pose(world.ego_poses)  # (N, 3) global rear axle
     vel_g = _velocities(ego_g)
     acc_g = np.gradient(vel_g, 0.1, axis=0)
     raw_map = [RawMapObject(o.token, o.layer, place.xy(o.exterior), o.roadblock_id) for o in world.map_objects]
     actors_g = [(a, place.pose(a.poses), _velocities(place.pose(a.poses))) for a in world.actors]
     frames = []
-    frame_tokens = [hashlib.sha1(f"{token}:{k}".encode()).hexdigest()[:16] for k in range(len(FRAME_IDX))]
+    special = {int(k_of[NUM_HISTORY - 1]): token} if log_tokens is None else dict(log_tokens)
+    base = token if log_base is None else log_base
+    frame_tokens = [frame_token(base, int(k), special) for k in k_of]
     frame_tokens[NUM_HISTORY - 1] = token
     route_xy_g = place.xy(np.concatenate([world.route_path.xy, np.zeros((len(world.route_path.xy), 1))], 1))
-    cur_pose = ego_g[I0]
+    cur_pose = ego_g[i_cur]
     route_ego = _to_ego(np.concatenate([route_xy_g, np.zeros((len(route_xy_g), 1))], 1), cur_pose)[:, :2]
     command = driving_command(route_ego)
     global_frames: List[List[GlobalBox]] = []
-    for k, i in enumerate(FRAME_IDX):
+    for k, i in enumerate(frame_idx):
         origin = ego_g[i]
         c, s = np.cos(origin[2]), np.sin(origin[2])
         boxes, names, vels, toks, gboxes = [], [], [], [], []
@@ -156,7 +196,7 @@ def world_to_record(
             in_global_frame=True,
         )
         lidar, cams = nd.Lidar(None), nd.empty_cameras()
-        if k == NUM_HISTORY - 1:
+        if k == NUM_HISTORY - 1 and rng is not None:
             # the legacy ray cast only consumes the scene generator's draws it always did (redraws stay as they were)
             bx = np.array(
                 [[*_to_ego(pg[i], origin), a.size[0], a.size[1], a.size[2]] for a, pg, _ in actors_g if a.present[i]]
@@ -166,7 +206,7 @@ def world_to_record(
         frames.append(
             nd.Frame(
                 token=frame_tokens[k],
-                timestamp=t0_us + (int(i) - I0) * 100_000,
+                timestamp=t0_us + (int(i) - i_w0) * 100_000,
                 roadblock_ids=list(world.route_roadblock_ids),
                 traffic_lights=lights,
                 annotations=ann,
@@ -185,29 +225,37 @@ def world_to_record(
     )
     scene = nd.Scene(scene_metadata=md, map_api=None, frames=frames)
     if with_sensors:
-        attach_sensors(scene, world, token)
+        attach_sensors(scene, world, token, frame_idx[:NUM_HISTORY])
 
     cur = frames[NUM_HISTORY - 1].ego_status
+    t_cur_us = t0_us + (i_cur - i_w0) * 100_000
     ego = EgoState(
-        t0_us, cur_pose.copy(), np.asarray(cur.ego_velocity, np.float64), np.asarray(cur.ego_acceleration, np.float64)
+        t_cur_us,
+        cur_pose.copy(),
+        np.asarray(cur.ego_velocity, np.float64),
+        np.asarray(cur.ego_acceleration, np.float64),
     )
     center = cur_pose[:2] + EGO_D * np.array([np.cos(cur_pose[2]), np.sin(cur_pose[2])])
     dmap = build_drivable_map(raw_map, center, 100.0)
     objects = interpolate_observation(global_frames[NUM_HISTORY - 1 :], np.arange(NUM_FUTURE + 1) * 0.5)
     # expert reference at 10 Hz, 0..5 s: x, y, heading, vx, vy (ego frame of each state), ax, ay, steering 0
     ref = np.zeros((NUM_OBS_STEPS, 8))
-    ref[:, :3] = ego_g[I0 : I0 + NUM_OBS_STEPS]
+    ref[:, :3] = ego_g[i_cur : i_cur + NUM_OBS_STEPS]
     for j in range(NUM_OBS_STEPS):
-        h = ego_g[I0 + j, 2]
+        h = ego_g[i_cur + j, 2]
         c, s = np.cos(h), np.sin(h)
-        ref[j, 3:5] = (c * vel_g[I0 + j, 0] + s * vel_g[I0 + j, 1], -s * vel_g[I0 + j, 0] + c * vel_g[I0 + j, 1])
-        ref[j, 5:7] = (c * acc_g[I0 + j, 0] + s * acc_g[I0 + j, 1], -s * acc_g[I0 + j, 0] + c * acc_g[I0 + j, 1])
+        vx, vy, ax, ay = vel_g[i_cur + j, 0], vel_g[i_cur + j, 1], acc_g[i_cur + j, 0], acc_g[i_cur + j, 1]
+        ref[j, 3:5] = (c * vx + s * vy, -s * vx + c * vy)
+        ref[j, 5:7] = (c * ax + s * ay, -s * ax + c * ay)
     ref[0, :3] = ego.rear_axle
     cl_local = world.route_path
-    keep = (cl_local.s >= -20.0) & (cl_local.s <= 160.0)
+    s_cur = 0.0  # route arc length of the ego (the now frame: 0 by construction, as every suite)
+    if i_cur != i_w0:
+        s_cur = float(cl_local.s[np.argmin(np.linalg.norm(cl_local.xy - world.ego_poses[i_cur, :2], axis=1))])
+    keep = (cl_local.s >= s_cur - 20.0) & (cl_local.s <= s_cur + 160.0)
     centerline = place.pose(np.concatenate([cl_local.xy[keep], cl_local.heading[keep, None]], 1))[::2]
     human = scene.get_future_trajectory(8).poses
-    red = [list(world.red_lane_connectors[I0 + j]) for j in range(NUM_OBS_STEPS)]
+    red = [list(world.red_lane_connectors[i_cur + j]) for j in range(NUM_OBS_STEPS)]
     metric = MetricScene(
         token=token,
         log_name=log_name,
@@ -223,22 +271,43 @@ def world_to_record(
         human_trajectory=np.asarray(human, np.float64),
         map_radius=100.0,
         family=world.family,
-        extra={"promises": _jsonable(world.promises)},
-        v2=navsim_v2_block(scene, human),
+        extra={"promises": _jsonable(world.promises), **(_jsonable(extra) if extra else {})},
+        v2=navsim_v2_block(scene, human, synthetic=synthetic),
     )
     # the reference is what NAVSIM's metric caching would store: PDM-Closed, seeing the current frame's objects
     from ..planning.pdm_closed import with_pdm_closed_reference
 
     current = {b.token for b in global_frames[NUM_HISTORY - 1]}
     mask = np.array([t in current for t in metric.objects.tokens], dtype=bool)
-    return SceneRecord(with_pdm_closed_reference(metric, current_mask=mask), scene)
+    return SceneRecord(with_pdm_closed_reference(metric, current_mask=mask), scene, lane_graph_of(world, place))
 
 
-def navsim_v2_block(scene: Any, human: np.ndarray) -> V2Block:
+def lane_graph_of(world: LocalWorld, place: Placement) -> LaneGraph:
+    """The world's lane graph in global coordinates (scenes/lane_graph.py): every LANE / LANE_CONNECTOR of the
+    whole map (not radius-filtered), in map order, with its baseline (``world.lane_baselines``: the midline in
+    driving direction, ~1 m spacing) and speed limit (``world.speed_limits``, NaN = none: IDM's 10 m/s), and every
+    INTERSECTION polygon."""
+    tokens, layers, polys, bases, speeds, inters = [], [], [], [], [], []
+    for o in world.map_objects:
+        if o.layer == "INTERSECTION":
+            inters.append(place.xy(np.asarray(o.exterior, np.float64)))
+        elif o.layer in ("LANE", "LANE_CONNECTOR"):
+            if o.token not in world.lane_baselines:
+                raise ValueError(f"lane_graph_of: {world.family} lane '{o.token}' has no baseline")
+            tokens.append(o.token)
+            layers.append(o.layer)
+            polys.append(place.xy(np.asarray(o.exterior, np.float64)))
+            bases.append(place.xy(np.asarray(world.lane_baselines[o.token], np.float64)))
+            speeds.append(float(world.speed_limits.get(o.token, np.nan)))
+    return LaneGraph(tokens, layers, polys, bases, np.asarray(speeds, np.float64), inters)
+
+
+def navsim_v2_block(scene: Any, human: np.ndarray, synthetic: bool = False) -> V2Block:
     """What NAVSIM v2.2's metric caching adds for the EPDMS (scenes/v2_block.py), as it builds it from a log: the
     ego history from the scene's history frames (t = -1.5 .. 0 s at 2 Hz: global rear-axle pose, float32 ego-frame
     velocity / acceleration), for history comfort; the human future (8 poses at 0.5 s, ego frame), scored alone for
-    the human-agent filter (the frame is an original one). No previous frame (EC is left out)."""
+    the human-agent filter (the frame is an original one). No previous frame (EC is left out). ``synthetic``: a
+    second-stage frame (``scene_type`` synthetic): no human trajectory, no human filter."""
     rows = []
     for f in scene.frames[: scene.scene_metadata.num_history_frames]:
         st = f.ego_status
@@ -250,12 +319,16 @@ def navsim_v2_block(scene: Any, human: np.ndarray) -> V2Block:
                 *map(float, st.ego_acceleration),
             ]
         )
+    if synthetic:
+        return V2Block(ego_history=np.asarray(rows, np.float64), human_trajectory=None, synthetic=True)
     return V2Block(ego_history=np.asarray(rows, np.float64), human_trajectory=np.asarray(human, np.float64))
 
 
-def attach_sensors(scene, world: LocalWorld, token: str) -> None:
-    """Put the rendered cameras and road-aware LiDAR on the history frames of ``scene`` (in place)."""
-    for k, (pc, cams) in enumerate(history_sensors(world, token, FRAME_IDX[:NUM_HISTORY])):
+def attach_sensors(scene, world: LocalWorld, token: str, frame_idx: Optional[np.ndarray] = None) -> None:
+    """Put the rendered cameras and road-aware LiDAR on the history frames of ``scene`` (in place); ``frame_idx``:
+    the grid steps of the history frames (default ``FRAME_IDX[:4]``, the now frame on T10)."""
+    idx = FRAME_IDX[:NUM_HISTORY] if frame_idx is None else frame_idx
+    for k, (pc, cams) in enumerate(history_sensors(world, token, idx)):
         scene.frames[k].lidar = nd.Lidar(pc)
         scene.frames[k].cameras = nd.Cameras(**cams)
 
@@ -313,6 +386,7 @@ def generate_suite(
     families: Optional[Sequence[str]] = None,
     progress: bool = True,
     force: bool = False,
+    lane_graph: bool = False,
 ) -> List[Dict]:
     """Write ``n`` scenes (families round-robin) under ``out_dir/<split>/`` and ``out_dir/manifest.json``.
 
@@ -341,7 +415,8 @@ def generate_suite(
     for i, fam, split, token, rel in tqdm(plan, desc="scenes", unit="scene", disable=not progress):
         path = os.path.join(out_dir, rel)
         if not os.path.exists(path):
-            save_scene(path, generate_scene(fam, seed, i))
+            rec = generate_scene(fam, seed, i)
+            save_scene(path, rec if lane_graph else dataclasses.replace(rec, lane_graph=None))
         entries.append(
             {
                 "token": token,

@@ -2,6 +2,9 @@
 
 Local frame: ego rear axle at (0, 0) with heading 0 at t = 0; metres, radians. Time grid: 10 Hz from
 -1.5 s to 5.0 s (``T10``, 66 steps); NAVSIM frames are every 5th step (14 frames, 4 history + 10 future).
+A family can also build its world on a longer grid (:class:`TimeGrid`, :func:`extended_grid`: -2.0 .. 9.0 s for
+the two-stage frames, ``generator.generate_two_stage``); every world quantity is computed step by step forward
+from the same draws, so on the steps both grids share the values are bit-identical (checked by the generator).
 """
 
 from __future__ import annotations
@@ -24,6 +27,33 @@ EGO_HALF_W = 1.1485
 EGO_D = 1.461  # rear axle -> box centre
 
 
+@dataclass(frozen=True)
+class TimeGrid:
+    """A 10 Hz time grid: ``t`` (N,) seconds (``round(k * 0.1, 10)`` for integer k, so shared steps of two grids
+    are equal floats) and ``i0``, the index of t = 0."""
+
+    t: np.ndarray
+    i0: int
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+
+#: the suite's grid (T10, -1.5 .. 5.0 s)
+DEFAULT_GRID = TimeGrid(T10, I0)
+
+
+def extended_grid(t_from: float = -2.0, t_to: float = 9.0) -> TimeGrid:
+    """The 10 Hz grid from ``t_from`` to ``t_to`` seconds (both multiples of 0.1 s, t_from <= -1.5, t_to >= 5.0):
+    the default -2.0 .. 9.0 s covers a previous frame (t = -0.5 s, history from -2.0 s) and second-stage frames
+    at 4.0 s with their 5 s observation horizon (to 9.0 s)."""
+    k0, k1 = int(round(t_from * 10)), int(round(t_to * 10))
+    if k0 > -15 or k1 < 50:
+        raise ValueError(f"extended_grid: [{t_from}, {t_to}] s must contain [-1.5, 5.0] s")
+    return TimeGrid(np.round(np.arange(k0, k1 + 1) * 0.1, 10), -k0)
+
+
 @dataclass
 class Actor:
     """A tracked object: box-CENTER poses (66, 3) in the local frame and presence (66,)."""
@@ -36,29 +66,37 @@ class Actor:
 
     @staticmethod
     def along(token: str, type_: str, size, path: RefPath, s_center: np.ndarray, lateral=0.0) -> "Actor":
-        return Actor(token, type_, tuple(size), path.pose(s_center, lateral), np.ones(len(T10), bool))
+        n = len(np.asarray(s_center))
+        return Actor(token, type_, tuple(size), path.pose(s_center, lateral), np.ones(n, bool))
 
     @staticmethod
-    def static(token: str, type_: str, size, pose) -> "Actor":
-        return Actor(
-            token, type_, tuple(size), np.tile(np.asarray(pose, float), (len(T10), 1)), np.ones(len(T10), bool)
-        )
+    def static(token: str, type_: str, size, pose, n: int = len(T10)) -> "Actor":
+        return Actor(token, type_, tuple(size), np.tile(np.asarray(pose, float), (n, 1)), np.ones(n, bool))
 
 
 @dataclass
 class LocalWorld:
-    """Everything a family produces (local frame)."""
+    """Everything a family produces (local frame). Per-step arrays are on ``grid`` (T10 by default)."""
 
     family: str
     map_objects: List[RawMapObject]
     route_roadblock_ids: List[str]
     route_path: RefPath  # centreline of the route the human follows (PDM-Closed-like centreline)
-    ego_poses: np.ndarray  # (66, 3) rear-axle poses
+    ego_poses: np.ndarray  # (N, 3) rear-axle poses on ``grid`` (66 on T10)
     actors: List[Actor]
-    red_lane_connectors: List[List[str]] = field(default_factory=lambda: [[] for _ in T10])  # per T10 step
+    red_lane_connectors: Optional[List[List[str]]] = None  # per grid step; None = none red at any step
     all_lane_connectors: List[str] = field(default_factory=list)
     promises: Dict = field(default_factory=dict)  # family-specific facts the tests check
     paint: List[np.ndarray] = field(default_factory=list)  # extra white ground paint rings (K, 2), sensors only
+    #: lane / lane-connector token -> (B, 2) local baseline (lane midline in driving direction, B >= 3)
+    lane_baselines: Dict[str, np.ndarray] = field(default_factory=dict)
+    #: lane token -> speed limit [m/s] where the family knows one (none do today)
+    speed_limits: Dict[str, float] = field(default_factory=dict)
+    grid: TimeGrid = DEFAULT_GRID
+
+    def __post_init__(self) -> None:
+        if self.red_lane_connectors is None:
+            self.red_lane_connectors = [[] for _ in self.grid.t]
 
     def route_lane_ids(self) -> List[str]:
         rb = set(self.route_roadblock_ids)
@@ -76,12 +114,14 @@ def idm_follow(
     s_min: float = 2.5,
     headway: float = 1.2,
     a_min: float = -7.0,
+    grid: TimeGrid = DEFAULT_GRID,
 ) -> np.ndarray:
-    """Ego rear-axle arc length s(t) on T10 (s = 0 at t = 0, constant speed v0 before), following leaders.
+    """Ego rear-axle arc length s(t) on ``grid`` (s = 0 at t = 0, constant speed v0 before), following leaders.
 
-    leaders: (s_rear(t) on T10 [m] of the leader's REAR bumper along the ego path, leader speed proxy unused).
-    stop_s: optional (66,) arc length of a virtual stop obstacle (np.inf where none) for the FRONT bumper.
+    leaders: (s_rear(t) on the grid [m] of the leader's REAR bumper along the ego path, leader speed proxy unused).
+    stop_s: optional (N,) arc length of a virtual stop obstacle (np.inf where none) for the FRONT bumper.
     """
+    T10, I0 = grid.t, grid.i0
     n = len(T10)
     s = np.zeros(n)
     v = np.zeros(n)
@@ -109,10 +149,10 @@ def idm_follow(
     return s
 
 
-def braking_profile(s_at0: float, v0: float, t_brake: float, decel: float) -> np.ndarray:
-    """Arc length on T10 of an object at constant speed v0 that brakes at t_brake with ``decel`` to a stop."""
-    s = np.empty(len(T10))
-    for i, t in enumerate(T10):
+def braking_profile(s_at0: float, v0: float, t_brake: float, decel: float, t_grid: np.ndarray = T10) -> np.ndarray:
+    """Arc length on ``t_grid`` of an object at constant speed v0 that brakes at t_brake with ``decel`` to a stop."""
+    s = np.empty(len(t_grid))
+    for i, t in enumerate(t_grid):
         if t <= t_brake:
             s[i] = s_at0 + v0 * t
         else:
@@ -153,11 +193,13 @@ def box_polygons(poses: np.ndarray, length: float, width: float) -> np.ndarray:
 
 def human_is_safe(world: LocalWorld, margin: float = 0.3) -> bool:
     """The human (ego) box, inflated by ``margin``, touches no actor box during 0..5 s, and all its corners
-    stay on drivable roadblocks / intersections."""
-    ego = shapely.buffer(ego_polygons(world.ego_poses[I0:]), margin, join_style="mitre")
+    stay on drivable roadblocks / intersections (the same 51 steps on any grid, so a longer grid accepts the same
+    draws)."""
+    w = slice(world.grid.i0, world.grid.i0 + 51)
+    ego = shapely.buffer(ego_polygons(world.ego_poses[w]), margin, join_style="mitre")
     for a in world.actors:
-        boxes = box_polygons(a.poses[I0:], a.size[0], a.size[1])
-        hit = shapely.intersects(ego, boxes) & a.present[I0:]
+        boxes = box_polygons(a.poses[w], a.size[0], a.size[1])
+        hit = shapely.intersects(ego, boxes) & a.present[w]
         if hit.any():
             return False
     drivable = shapely.union_all(
@@ -168,5 +210,5 @@ def human_is_safe(world: LocalWorld, margin: float = 0.3) -> bool:
         ]
     )
     drivable = shapely.buffer(drivable, 1e-6)  # shared edges between roadblocks
-    corners = shapely.get_coordinates(ego_polygons(world.ego_poses[I0:]))
+    corners = shapely.get_coordinates(ego_polygons(world.ego_poses[w]))
     return bool(np.all(shapely.contains_xy(drivable, corners[:, 0], corners[:, 1])))
