@@ -322,7 +322,8 @@ def simulate_idm(
     vx / vy in the ego frame); initial_ego_box: (4, 2) corners of the current ego footprint."""
     V = len(vehicle_tokens)
     poses = np.asarray(vehicle_poses, dtype=np.float64).reshape(V, 3)
-    sizes = np.asarray(vehicle_sizes, dtype=np.float64).reshape(V, -1)
+    sizes = np.asarray(vehicle_sizes, dtype=np.float64)
+    sizes = sizes.reshape(V, sizes.shape[-1] if sizes.ndim == 2 else -1)  # (0, 3) stays (0, 3): no vehicles
     vels = np.asarray(vehicle_velocities, dtype=np.float64).reshape(V, 2)
     if ego_states is not None:
         ego_states = np.asarray(ego_states, dtype=np.float64)
