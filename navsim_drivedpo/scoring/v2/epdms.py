@@ -451,6 +451,24 @@ def previous_frame(
     return prev_states, round((start_us * 1e-6 - prev_us * 1e-6) / 0.1)
 
 
+def human_filter_applies(scene: MetricScene, human_filter: bool = True) -> bool:
+    """Whether NAVSIM v2.2's ``pdm_score`` runs the human-agent filter on ``scene``: with ``human_penalty_filter``
+    on every ORIGINAL frame (``scene_type``), never on synthetic ones. NAVSIM then needs the human trajectory and
+    fails without it; so does this (ValueError naming the field). A scene without a ``navsim_v2`` block (a v1.1
+    scene scored with v2) has no frame type and no human trajectory of its own: no filter, as documented in
+    docs/pdms_v2.md §13."""
+    v2 = scene.v2
+    if not human_filter or v2 is None or v2.synthetic:
+        return False
+    if v2.human_trajectory is None:
+        raise ValueError(
+            f"scene {scene.token}: field 'navsim_v2.human_trajectory': missing on an original frame; NAVSIM v2.2's "
+            "human-agent filter scores it there (its pdm_score fails without it): add it, mark the frame "
+            "'synthetic', or score with human_filter=False"
+        )
+    return True
+
+
 def apply_human_filter(m: Dict[str, np.ndarray], hm: Dict[str, np.ndarray]) -> Tuple[Dict[str, float], List[str]]:
     """NAVSIM v2.2's human-agent filter (docs/pdms_v2.md §9), in place on the candidates' metrics ``m``: every
     metric the human trajectory scores 0 on (``hm``: its own metrics, scored alone with no past trajectory; EP
@@ -561,7 +579,7 @@ def score_candidates_v2(
     unfiltered = {k: m[k].copy() for k in FILTERED}
     human: Dict[str, float] = {}
     filtered: List[str] = []
-    if human_filter and v2 is not None and v2.has_human:
+    if human_filter_applies(scene, human_filter):
         hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
         hm = proposal_metrics_v2(v2ctx, hposes, backend, with_history=False)  # NAVSIM passes no past here
         human, filtered = apply_human_filter(m, hm)

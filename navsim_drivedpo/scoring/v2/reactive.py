@@ -43,6 +43,7 @@ from .comfort_v2 import two_frame_extended_comfort
 from .epdms import (
     FILTERED,
     apply_human_filter,
+    human_filter_applies,
     final_scores,
     previous_frame,
     MAX_CHUNK,
@@ -159,7 +160,7 @@ def score_candidates_v2_reactive(
     unfiltered = {k: m[k].copy() for k in FILTERED}
     human: Dict[str, float] = {}
     filtered: List[str] = []
-    if human_filter and v2 is not None and v2.has_human:
+    if human_filter_applies(scene, human_filter):
         hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
         hstates = simulate(hposes, base.start_state, backend)
         hm = proposal_metrics_v2(w.context_for(hstates[0]), hposes, backend, with_history=False)
