@@ -14,10 +14,26 @@ def _cmd_generate(a) -> int:
 
     t = time.perf_counter()
     fams = [f for x in (a.families or []) for f in x.split(",") if f]
-    generate_suite(a.out, a.n, a.seed, fams or None, progress=not a.quiet, force=a.force, lane_graph=a.lane_graph)
+    generate_suite(
+        a.out,
+        a.n,
+        a.seed,
+        fams or None,
+        progress=not a.quiet,
+        force=a.force,
+        lane_graph=a.lane_graph,
+        two_stage=a.two_stage or 0,
+    )
     dt = time.perf_counter() - t
     print(format_summary(summarize(a.out)))
     print(f"generated {a.n} scenes into {a.out} in {dt:.1f} s")
+    if a.two_stage:
+        from ..scenes.io import TWO_STAGE_DIR, TWO_STAGE_MAPPING_NAME
+
+        print(
+            f"two-stage: {a.n} previous frames and {a.n * a.two_stage} second-stage pairs in {a.out}/{TWO_STAGE_DIR}/, "
+            f"mapping {a.out}/{TWO_STAGE_MAPPING_NAME} (drivedpo evaluate --metric-set v2 --two-stage MAPPING)"
+        )
     return OK
 
 
@@ -67,6 +83,13 @@ def register(sub) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--families", nargs="*", help="subset of families (space or comma separated)")
     g.add_argument("--quiet", action="store_true")
+    g.add_argument(
+        "--two-stage",
+        type=positive_int,
+        metavar="K",
+        help="navhard-style two-stage frames: per scene its previous frame (-0.5 s) and K perturbed second-stage "
+        "pairs (+4.0 / +3.5 s) under two_stage/, and two_stage_mapping.yaml (implies --lane-graph)",
+    )
     g.add_argument(
         "--lane-graph",
         action="store_true",

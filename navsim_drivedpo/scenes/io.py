@@ -35,6 +35,8 @@ MANIFEST_NAME = "manifest.json"
 #: sub-folder of a suite holding the extra frames of a two-stage suite (``scenes generate --two-stage K``):
 #: :func:`list_scene_files` leaves it out unless asked, so caches, anchors and training never see those frames
 TWO_STAGE_DIR = "two_stage"
+#: the two-stage suite's mapping file (NAVSIM's ``reactive_all_mapping``), next to ``manifest.json``
+TWO_STAGE_MAPPING_NAME = "two_stage_mapping.yaml"
 #: version of the optional ``lane_graph`` header block (and its ``lane_graph_*`` members)
 LANE_GRAPH_VERSION = 1
 
@@ -658,7 +660,8 @@ def prepare_scene_dir(directory: str, planned: Sequence[str], force: bool = Fals
     repeated run of the same command, or a smaller suite of the same seed: resumed, the manifest rewritten).
     Scene files of another suite (another seed, families or a larger ``n``), which a later ``cache build
     --scenes`` would take in, are refused (:class:`OutputRefusedError`) unless ``force``, which removes our own
-    files only (every ``*.scene.npz``, our temporary ``.npz`` files, ``manifest.json``) and nothing else.
+    files only (every ``*.scene.npz``, our temporary ``.npz`` files, ``manifest.json``, ``two_stage_mapping.yaml``)
+    and nothing else.
     Returns the number of files removed."""
     from ..common.atomic import TMP_PREFIX
     from ..common.errors import OutputRefusedError
@@ -687,7 +690,7 @@ def prepare_scene_dir(directory: str, planned: Sequence[str], force: bool = Fals
             if (
                 f.endswith(SCENE_SUFFIX)
                 or (f.startswith(TMP_PREFIX) and f.endswith(".npz"))
-                or (f == MANIFEST_NAME and root == directory)
+                or (f in (MANIFEST_NAME, TWO_STAGE_MAPPING_NAME) and root == directory)
             ):
                 os.unlink(os.path.join(root, f))
                 removed += 1

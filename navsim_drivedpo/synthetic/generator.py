@@ -18,7 +18,7 @@ import zlib
 import json
 import os
 from dataclasses import dataclass
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -93,9 +93,15 @@ def world_to_record(
     """The scene files' record of ``world``; ``with_sensors=False`` leaves the history sensors to
     :func:`attach_sensors` (the generator renders them only for an accepted draw). The record's lane graph is
     the world's (:func:`lane_graph_of`; written to the file only when the suite asks for it)."""
+    place, t0_us = draw_placement(rng)
+    return frame_record(world, token, log_name, place, t0_us, world.grid.i0, rng=rng, with_sensors=with_sensors)
+
+
+def draw_placement(rng: np.random.Generator) -> Tuple[Placement, int]:
+    """The local -> global placement and the time of t = 0 [us] of a scene (the generator's next draws)."""
     place = Placement(float(rng.uniform(3e5, 7e5)), float(rng.uniform(3.9e6, 4.1e6)), float(rng.uniform(-np.pi, np.pi)))
     t0_us = 1_620_000_000_000_000 + int(rng.integers(0, 10**12))
-    return frame_record(world, token, log_name, place, t0_us, world.grid.i0, rng=rng, with_sensors=with_sensors)
+    return place, t0_us
 
 
 def frame_token(base: str, k: int, special: Dict[int, str]) -> str:
@@ -353,18 +359,25 @@ def split_of(seed: int, family_index: int) -> str:
 
 def generate_scene(family: str, seed: int, index: int) -> SceneRecord:
     """The scene ``index`` of family ``family`` for suite seed ``seed`` (deterministic)."""
+    return accepted_draw(family, seed, index)[0]
+
+
+def accepted_draw(family: str, seed: int, index: int) -> Tuple[SceneRecord, LocalWorld, Dict[str, Any]]:
+    """(record, world, scene generator state before the accepted world was drawn) of :func:`generate_scene`: the
+    state replays the same draws on another time grid (``synthetic/two_stage.py``)."""
     if family not in FAMILIES:
         raise ValueError(f"family: unknown '{family}' (known: {', '.join(FAMILIES)})")
     rng = np.random.default_rng([seed, index, 1, zlib.crc32(family.encode())])
     token = scene_token(seed, index, family)
     for _ in range(MAX_REDRAWS):
+        state = rng.bit_generator.state
         world = FAMILIES[family](rng)
         if world is None:
             continue
         record = world_to_record(world, token, f"synthetic-{family}-s{seed}", rng, with_sensors=False)
         if human_scores_safe(record.metric):
             attach_sensors(record.scene, world, token)
-            return record
+            return record, world, state
     raise RuntimeError(
         f"family '{family}' produced no safe human trajectory in {MAX_REDRAWS} draws (seed {seed}, index {index})"
     )
@@ -387,18 +400,27 @@ def generate_suite(
     progress: bool = True,
     force: bool = False,
     lane_graph: bool = False,
+    two_stage: int = 0,
 ) -> List[Dict]:
     """Write ``n`` scenes (families round-robin) under ``out_dir/<split>/`` and ``out_dir/manifest.json``.
 
     Resumable: scenes whose file exists are not regenerated (their content is determined by the seed). A folder
     holding scene files of another suite is refused unless ``force``, which removes its scene files first
-    (``scenes.io.prepare_scene_dir``)."""
+    (``scenes.io.prepare_scene_dir``). ``lane_graph``: also write each scene's lane graph (off: the files are
+    byte-identical to those of every earlier version). ``two_stage`` = K >= 1: navhard-style two-stage frames
+    (``synthetic/two_stage.py``) -- for every scene its previous frame (t = -0.5 s) and K second-stage pairs
+    (now2 at +4.0 s, previous2 at +3.5 s) under ``out_dir/two_stage/``, listed in the manifest with split
+    ``"two_stage"`` (so no train / val / test selection, cache or anchor build sees them), every frame with its
+    lane graph, and ``out_dir/two_stage_mapping.yaml`` (NAVSIM's ``reactive_all_mapping``). Returns the manifest
+    entries."""
     from tqdm import tqdm
 
-    from ..scenes.io import prepare_scene_dir
+    from ..scenes.io import TWO_STAGE_DIR, prepare_scene_dir
 
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"--n: the number of scenes must be a positive integer, got {n!r}")
+    if isinstance(two_stage, bool) or not isinstance(two_stage, int) or two_stage < 0:
+        raise ValueError(f"--two-stage: the number of second-stage pairs must be an integer >= 1, got {two_stage!r}")
     fams = list(families) if families else list(FAMILIES)
     for f in fams:
         if f not in FAMILIES:
@@ -409,31 +431,108 @@ def generate_suite(
         split = split_of(seed, i // len(fams))
         token = scene_token(seed, i, fam)
         plan.append((i, fam, split, token, os.path.join(split, token + SCENE_SUFFIX)))
-    prepare_scene_dir(out_dir, [p[-1] for p in plan], force=force)
+    extra_files: Dict[str, List[str]] = {}
+    if two_stage:
+        from .two_stage import previous_token, synthetic_token
+
+        for _, _, _, token, _ in plan:
+            toks = [previous_token(token)] + [
+                synthetic_token(token, j, role) for j in range(two_stage) for role in ("now", "previous")
+            ]
+            extra_files[token] = [os.path.join(TWO_STAGE_DIR, t + SCENE_SUFFIX) for t in toks]
+    planned = [p[-1] for p in plan] + [f for fs in extra_files.values() for f in fs]
+    prepare_scene_dir(out_dir, planned, force=force)
     os.makedirs(out_dir, exist_ok=True)
-    entries = []
+    entries, extra_entries, mapping = [], [], []
     for i, fam, split, token, rel in tqdm(plan, desc="scenes", unit="scene", disable=not progress):
         path = os.path.join(out_dir, rel)
-        if not os.path.exists(path):
-            rec = generate_scene(fam, seed, i)
-            save_scene(path, rec if lane_graph else dataclasses.replace(rec, lane_graph=None))
-        entries.append(
-            {
-                "token": token,
-                "family": fam,
-                "split": split,
-                "index": i,
-                "file": rel,
-                "bytes": os.path.getsize(path),
-                "objects": _count_objects(path),
-            }
-        )
+        entry = {"token": token, "family": fam, "split": split, "index": i, "file": rel}
+        if not two_stage:
+            if not os.path.exists(path):
+                rec = generate_scene(fam, seed, i)
+                save_scene(path, rec if lane_graph else dataclasses.replace(rec, lane_graph=None))
+        else:
+            entry.update({"frame_type": "original", "stage": 1, "role": "now", "original_token": token, "time_s": 0.0})
+            meta, item = _two_stage_files(out_dir, fam, seed, i, two_stage, path, extra_files[token])
+            mapping.append(item)
+            for f_rel, fields in zip(extra_files[token], meta):
+                f_path = os.path.join(out_dir, f_rel)
+                e = {"token": fields.pop("token"), "family": fam, "split": TWO_STAGE_DIR, "index": i, "file": f_rel}
+                e.update({"bytes": os.path.getsize(f_path), "objects": _count_objects(f_path)})
+                e.update(fields)
+                e["original_split"] = split
+                extra_entries.append(e)
+        entry.update({"bytes": os.path.getsize(path), "objects": _count_objects(path)})
+        # key order as every earlier manifest: token, family, split, index, file, bytes, objects (then the new ones)
+        order = ["token", "family", "split", "index", "file", "bytes", "objects"]
+        entries.append({k: entry[k] for k in order + [k for k in entry if k not in order]})
     manifest = {"format": "drivedpo-suite", "version": 1, "seed": seed, "n": n, "families": fams, "scenes": entries}
+    from .two_stage import MAPPING_FILE, mapping_yaml
+
+    mapping_path = os.path.join(out_dir, MAPPING_FILE)
+    if two_stage:
+        manifest["scenes"] = entries + extra_entries
+        manifest["two_stage"] = {
+            "pairs": two_stage,
+            "mapping": MAPPING_FILE,
+            "frames_dir": TWO_STAGE_DIR,
+            "originals": len(entries),
+            "frames": len(entries) + len(extra_entries),
+        }
+        from ..common.atomic import atomic_write_text
+
+        atomic_write_text(mapping_path, mapping_yaml(mapping))
+    elif os.path.isfile(mapping_path):
+        os.unlink(mapping_path)  # a suite without the option has no mapping (left from an earlier two-stage run)
     tmp = os.path.join(out_dir, MANIFEST + ".tmp")
     with open(tmp, "w") as fh:
         json.dump(manifest, fh, indent=1)
     os.replace(tmp, os.path.join(out_dir, MANIFEST))
-    return entries
+    return manifest["scenes"]
+
+
+def _has_lane_graph(path: str) -> bool:
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        return "lane_graph_speed_limits.npy" in zf.namelist()
+
+
+def _two_stage_files(
+    out_dir: str, family: str, seed: int, index: int, k: int, now_path: str, extra: List[str]
+) -> Tuple[List[Dict[str, Any]], list]:
+    """Write (or keep, when all exist and the now file has its lane graph) the now frame and the extra frames of
+    one scene; returns (manifest fields of each extra frame in ``extra`` order, its mapping item)."""
+    from ..scenes.io import load_scene
+    from .two_stage import STAGE_TWO_NOW_S, STAGE_TWO_PREVIOUS_S, previous_token, synthetic_token
+
+    paths = [os.path.join(out_dir, f) for f in extra]
+    if all(os.path.exists(p) for p in paths) and os.path.exists(now_path) and _has_lane_graph(now_path):
+        meta = []
+        for p in paths:
+            info = dict(load_scene(p, with_sensors=False).metric.extra["two_stage"])
+            fields = {"token": os.path.basename(p)[: -len(SCENE_SUFFIX)], "frame_type": "original", "stage": 1}
+            if info["stage"] == 2:
+                fields["frame_type"], fields["stage"] = "synthetic", 2
+            fields.update({"role": info["role"], "original_token": info["original_token"], "time_s": info["time_s"]})
+            if "pair" in info:
+                fields["pair"], fields["perturbation"] = info["pair"], info["perturbation"]
+            meta.append(fields)
+        token = scene_token(seed, index, family)
+        pairs = [[synthetic_token(token, j, "now"), synthetic_token(token, j, "previous")] for j in range(k)]
+        assert all(m["time_s"] in (-0.5, STAGE_TWO_NOW_S, STAGE_TWO_PREVIOUS_S) for m in meta)
+        return meta, [token, previous_token(token), pairs]
+    from .two_stage import generate_two_stage
+
+    bundle = generate_two_stage(family, seed, index, k)
+    save_scene(now_path, bundle.now)
+    meta = []
+    for f, p in zip(bundle.extra_frames(), paths):
+        if os.path.basename(p) != f.token + SCENE_SUFFIX:
+            raise RuntimeError(f"two-stage frame {f.token}: planned as {p}")
+        save_scene(p, f.record)
+        meta.append({"token": f.token, **f.manifest_fields(bundle.now.token)})
+    return meta, bundle.mapping_entry()
 
 
 def _count_objects(path: str) -> int:
