@@ -26,6 +26,12 @@ the formats NAVSIM v1.1 and nuplan-devkit read, so that NAVSIM's own scripts (``
   configs ``e2e_tiny_trainval`` / ``e2e_tiny_test`` (``config/common/train_test_split/``). Log names are taken
   from NAVSIM's own ``train_logs`` / ``val_logs`` lists, so ``run_training.py``'s log split applies unchanged.
 
+``--navsim-version v2`` (NAVSIM v2.2, ``run_walkthrough_v2.sh``; the default ``v1.1`` writes exactly what it wrote
+before): each frame's ``traffic_lights`` are the scene's ``(lane-connector fid, is_red)`` pairs (v2 scores TLC); the
+sensors of frame 4 are rendered too; the split configs carry v2.2's ``SceneFilter`` fields (no synthetic scenes,
+empty stage-two token lists), and ``e2e_tiny_test`` reads two adjacent 13-frame scenes (4 history + 9 future) per
+log, so that ``run_pdm_score_one_stage.py`` finds previous frames (it fails without any) and scores EC.
+
 Run with an interpreter that has numpy, shapely, geopandas, pyogrio, pillow and the project (not NAVSIM): see
 ``tools/navsim_e2e/README.md``.
 """
@@ -40,7 +46,7 @@ import os
 import pickle
 import shutil
 import sys
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -109,7 +115,8 @@ class MapBuilder:
         return self._next - 1
 
     def add_scene(self, world, place) -> Dict[str, str]:
-        """Adds one scene's objects; returns {synthetic roadblock id: map fid (str)}."""
+        """Adds one scene's objects; returns {synthetic roadblock id: map fid (str)}; the scene's lane connectors
+        (never merged) are in ``self.last_connectors``: {synthetic lane-connector token: map fid (int)}."""
         import shapely
 
         objs = [(o.token, o.layer, place.xy(np.asarray(o.exterior, float)), o.roadblock_id) for o in world.map_objects]
@@ -162,11 +169,14 @@ class MapBuilder:
                 self.blocks.append(blk)
         for t in blocks:
             ids[t] = str(blocks[find(t)]["fid"])
+        self.last_connectors: Dict[str, int] = {}
         for e in edges:
             e["block_fid"] = int(ids[find(e["block"])]) if e["block"] in blocks else int(ids[e["block"]])
             e["fid"] = self.fid()
             e["baseline"] = mid(e)
             self.edges.append(e)
+            if e["layer"] == "LANE_CONNECTOR":
+                self.last_connectors[e["token"]] = e["fid"]
         # lane indices (0 = leftmost) per roadblock, from the lateral offset at the start
         for blk in self.blocks:
             lanes = [e for e in self.edges if e["block_fid"] == blk["fid"]]
@@ -352,9 +362,19 @@ def write_pcd(path: str, pc: np.ndarray) -> None:
 
 
 def scene_to_log(
-    record, rb_ids: Dict[str, str], log_name: str, split: str, out: str, grey: Dict[Tuple[int, int], bytes]
+    record,
+    rb_ids: Dict[str, str],
+    log_name: str,
+    split: str,
+    out: str,
+    grey: Dict[Tuple[int, int], bytes],
+    connector_ids: Optional[Dict[str, int]] = None,
 ) -> List[Dict]:
-    """The OpenScene frame dicts of one scene; writes its sensor blobs under OUT/sensor_blobs/<split>/<log>/."""
+    """The OpenScene frame dicts of one scene; writes its sensor blobs under OUT/sensor_blobs/<split>/<log>/.
+
+    ``connector_ids`` ({synthetic lane-connector token: map fid}, NAVSIM v2): each frame's ``traffic_lights`` are
+    the scene's own ``(lane_connector_id, is_red)`` pairs (OpenScene's int ids); without it the list is empty
+    (NAVSIM v1.1 does not score traffic lights)."""
     from io import BytesIO
 
     from PIL import Image
@@ -429,7 +449,7 @@ def scene_to_log(
                     float(st.ego_acceleration[1]),
                 ],
                 driving_command=np.asarray(st.driving_command, np.int64),
-                traffic_lights=[],  # not scored in NAVSIM v1.1
+                traffic_lights=_traffic_lights(fr, connector_ids),
                 sample_prev=scene.frames[k - 1].token if k > 0 else None,
                 sample_next=scene.frames[k + 1].token if k + 1 < n else None,
                 cams=cams,
@@ -443,6 +463,30 @@ def scene_to_log(
             )
         )
     return frames
+
+
+def _traffic_lights(frame, connector_ids: Optional[Dict[str, int]]) -> List[Tuple[int, bool]]:
+    """OpenScene's ``traffic_lights`` of a frame: [] for v1.1, else (map lane-connector fid, is_red) pairs."""
+    if connector_ids is None:
+        return []  # not scored in NAVSIM v1.1
+    out = []
+    for token, red in frame.traffic_lights:
+        if token not in connector_ids:
+            raise ValueError(f"traffic light on {token!r}: not a lane connector of the scene's map")
+        out.append((int(connector_ids[token]), bool(red)))
+    return out
+
+
+def render_fifth_frame(scene, world) -> None:
+    """Renders the sensors of frame 4 (t = +0.5 s) too, the current frame of a log's second 13-frame scene (v2's
+    test split). The first four frames keep their sensors (``history_sensors`` seeds each frame by its position)."""
+    from navsim_drivedpo.common import dataclasses as nd
+    from navsim_drivedpo.synthetic.render import history_sensors
+    from navsim_drivedpo.synthetic.world import FRAME_IDX
+
+    pc, cams = history_sensors(world, scene.scene_metadata.initial_token, FRAME_IDX[:5])[4]
+    scene.frames[4].lidar = nd.Lidar(pc)
+    scene.frames[4].cameras = nd.Cameras(**cams)
 
 
 def _field(camera, name: str, default) -> np.ndarray:
@@ -481,7 +525,7 @@ def navsim_log_names(navsim_root: str, key: str, n: int) -> List[str]:
 
 SPLIT_YAML = """# tiny synthetic split written by tools/navsim_e2e/make_dataset.py (drivedpo); every scene of every log
 defaults:
-  - scene_filter: e2e_tiny
+  - scene_filter: {scene_filter}
 
 data_split: {data_split}
 """
@@ -500,15 +544,50 @@ tokens: null
 """
 
 
-def write_split_configs(navsim_root: str) -> List[str]:
+# NAVSIM v2.2's SceneFilter: no synthetic scenes (a one-stage split, as navtest); the stage-two token lists are
+# empty lists, not null: run_create_submission_pickle.py iterates SceneLoader.reactive_tokens_stage_two, which is
+# None (a TypeError) when reactive_synthetic_initial_tokens is null
+FILTER_YAML_V2 = (
+    FILTER_YAML.replace("make_dataset.py:", "make_dataset.py --navsim-version v2:")
+    + """include_synthetic_scenes: false
+synthetic_scene_tokens: null
+reactive_synthetic_initial_tokens: []
+non_reactive_synthetic_initial_tokens: []
+"""
+)
+
+
+# NAVSIM v2.2's run_pdm_score_one_stage.py needs at least one pair of adjacent scenes (start times 0.5 s apart in
+# one log) in the split: with none, create_scene_aggregators ends in pd.concat([]) (ValueError "No objects to
+# concatenate"). navtest has thousands; a 14-frame log has two 13-frame scenes (4 history + 9 future, 4.5 s: more
+# than the 4 s that metric caching and scoring read, as navhard_two_stage's 4 + 8), so the second one gets NAVSIM's
+# two-frame extended comfort (EC) against the first
+FILTER_YAML_V2_ADJACENT = FILTER_YAML_V2.replace(
+    "all 14-frame scenes (4 history + 10 future)", "every 13-frame scene (4 history + 9 future, 2 per log)"
+).replace("num_future_frames: 10", "num_future_frames: 9")
+
+
+def write_split_configs(navsim_root: str, navsim_version: str = "v1.1") -> List[str]:
     d = os.path.join(navsim_root, "navsim/planning/script/config/common/train_test_split")
     if os.path.isdir(os.path.join(navsim_root, ".git")):
         raise ValueError(f"{navsim_root}: a git checkout; give a copy (e.g. a `git archive` extract)")
-    files = {
-        os.path.join(d, "e2e_tiny_trainval.yaml"): SPLIT_YAML.format(data_split="e2e_tiny_trainval"),
-        os.path.join(d, "e2e_tiny_test.yaml"): SPLIT_YAML.format(data_split="e2e_tiny_test"),
-        os.path.join(d, "scene_filter", "e2e_tiny.yaml"): FILTER_YAML,
-    }
+    trainval = SPLIT_YAML.format(data_split="e2e_tiny_trainval", scene_filter="e2e_tiny")
+    if navsim_version == "v1.1":
+        files = {
+            os.path.join(d, "e2e_tiny_trainval.yaml"): trainval,
+            os.path.join(d, "e2e_tiny_test.yaml"): SPLIT_YAML.format(
+                data_split="e2e_tiny_test", scene_filter="e2e_tiny"
+            ),
+            os.path.join(d, "scene_filter", "e2e_tiny.yaml"): FILTER_YAML,
+        }
+    else:  # the test split: two adjacent scenes per log (frames 0-12 and 1-13, 4 history + 9 future)
+        test = SPLIT_YAML.format(data_split="e2e_tiny_test", scene_filter="e2e_tiny_adjacent")
+        files = {
+            os.path.join(d, "e2e_tiny_trainval.yaml"): trainval,
+            os.path.join(d, "e2e_tiny_test.yaml"): test,
+            os.path.join(d, "scene_filter", "e2e_tiny.yaml"): FILTER_YAML_V2,
+            os.path.join(d, "scene_filter", "e2e_tiny_adjacent.yaml"): FILTER_YAML_V2_ADJACENT,
+        }
     for p, text in files.items():
         with open(p, "w") as fh:
             fh.write(text)
@@ -525,6 +604,13 @@ def main(argv: Sequence[str] = None) -> int:
     ap.add_argument("--test", type=int, default=1, help="test scenes per family")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-split-configs", action="store_true", help="do not add the split YAMLs to --navsim-root")
+    ap.add_argument(
+        "--navsim-version",
+        choices=("v1.1", "v2"),
+        default="v1.1",
+        help="v2: NAVSIM v2.2's split configs (SceneFilter's synthetic-scene fields) and the scenes' traffic lights "
+        "in the logs (TLC is scored); v1.1 (default): as before",
+    )
     args = ap.parse_args(argv)
 
     out = os.path.abspath(args.out)
@@ -552,7 +638,11 @@ def main(argv: Sequence[str] = None) -> int:
         record, world, place = generate(fam, args.seed, i)
         rb_ids = mb.add_scene(world, place)
         log_name = next(names[kind])
-        frames = scene_to_log(record, rb_ids, log_name, split, out, grey)
+        lights = None
+        if args.navsim_version == "v2":
+            lights = mb.last_connectors
+            render_fifth_frame(record.scene, world)  # the current frame of the log's second (adjacent) scene
+        frames = scene_to_log(record, rb_ids, log_name, split, out, grey, lights)
         d = os.path.join(out, "navsim_logs", split)
         os.makedirs(d, exist_ok=True)
         with open(os.path.join(d, log_name + ".pkl"), "wb") as fh:
@@ -561,8 +651,10 @@ def main(argv: Sequence[str] = None) -> int:
         print(f"{split:18s} {kind:10s} {fam:22s} {log_name}  token {frames[3]['token']}", flush=True)
     mb.write(os.path.join(out, "maps"))
     with open(os.path.join(out, "manifest.json"), "w") as fh:
-        json.dump(dict(seed=args.seed, families=fams, scenes=manifest), fh, indent=1)
-    for p in [] if args.no_split_configs else write_split_configs(args.navsim_root):
+        json.dump(
+            dict(seed=args.seed, families=fams, navsim_version=args.navsim_version, scenes=manifest), fh, indent=1
+        )
+    for p in [] if args.no_split_configs else write_split_configs(args.navsim_root, args.navsim_version):
         print("split config:", p)
     print(f"wrote {len(manifest)} scenes, map {os.path.join(out, 'maps')}")
     return 0

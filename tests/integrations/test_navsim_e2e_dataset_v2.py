@@ -1,0 +1,145 @@
+"""tools/navsim_e2e/make_dataset.py --navsim-version v2: the tiny dataset for NAVSIM v2.2's own scripts
+(tools/navsim_e2e/run_walkthrough_v2.sh, docs/navsim_v2.md).
+
+Without NAVSIM: the v2 split configs (SceneFilter's synthetic-scene fields, the adjacent-scene test filter) and the
+traffic lights of the logs (map lane-connector ids). With geopandas / pyogrio: a 2-scene dataset is written and its
+logs and sensors checked. With NAVSIM v2.2 importable (DRIVEDPO_NAVSIM_ROOT = a v2.2 copy, see
+tools/navsim_e2e/README.md): v2.2's own SceneFilter / SceneLoader read it back, two adjacent scenes per test log."""
+
+import importlib.util
+import os
+import pickle
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TOOL = Path(__file__).resolve().parents[2] / "tools" / "navsim_e2e" / "make_dataset.py"
+LOG_SPLIT = "navsim/planning/script/config/training/default_train_val_test_log_split.yaml"
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location("navsim_e2e_make_dataset_v2", TOOL)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    return tool
+
+
+def _fake_navsim_root(tmp_path) -> Path:
+    """A folder shaped like a NAVSIM copy: the log-split list and the train_test_split config folders."""
+    root = tmp_path / "navsim_copy"
+    (root / "navsim/planning/script/config/common/train_test_split/scene_filter").mkdir(parents=True)
+    (root / LOG_SPLIT).parent.mkdir(parents=True)
+    lines = []
+    for key in ("train_logs", "val_logs", "test_logs"):
+        lines.append(f"{key}:")
+        lines += [f"  - '2021.01.01.00.00.00_veh-00_{key}_{i:05d}'" for i in range(4)]
+    (root / LOG_SPLIT).write_text("\n".join(lines) + "\n")
+    return root
+
+
+def _yaml(path: Path):
+    yaml = pytest.importorskip("yaml")
+    return yaml.safe_load(path.read_text())
+
+
+def test_v2_split_configs(tmp_path):
+    tool = _tool()
+    root = _fake_navsim_root(tmp_path)
+    d = root / "navsim/planning/script/config/common/train_test_split"
+    written = tool.write_split_configs(str(root), "v2")
+    assert len(written) == 4
+    assert _yaml(d / "e2e_tiny_trainval.yaml")["defaults"] == [{"scene_filter": "e2e_tiny"}]
+    assert _yaml(d / "e2e_tiny_test.yaml")["defaults"] == [{"scene_filter": "e2e_tiny_adjacent"}]
+    train, test = _yaml(d / "scene_filter/e2e_tiny.yaml"), _yaml(d / "scene_filter/e2e_tiny_adjacent.yaml")
+    assert (train["num_history_frames"], train["num_future_frames"]) == (4, 10)
+    assert (test["num_history_frames"], test["num_future_frames"], test["frame_interval"]) == (4, 9, 1)
+    for f in (train, test):
+        assert f["include_synthetic_scenes"] is False
+        # [] and not null: run_create_submission_pickle.py iterates reactive_tokens_stage_two (None for null)
+        assert f["reactive_synthetic_initial_tokens"] == [] and f["non_reactive_synthetic_initial_tokens"] == []
+    # v1.1 unchanged: one filter, 14-frame scenes, no v2 fields
+    tool.write_split_configs(str(root), "v1.1")
+    v1 = _yaml(d / "scene_filter/e2e_tiny.yaml")
+    assert "include_synthetic_scenes" not in v1 and v1["num_future_frames"] == 10
+    assert _yaml(d / "e2e_tiny_test.yaml")["defaults"] == [{"scene_filter": "e2e_tiny"}]
+
+
+def test_traffic_lights_use_map_lane_connector_ids():
+    tool = _tool()
+    frame = types.SimpleNamespace(traffic_lights=[("lc_ego_straight", True), ("lc_cross", False)])
+    assert tool._traffic_lights(frame, None) == []  # v1.1: not scored, not written
+    assert tool._traffic_lights(frame, {"lc_ego_straight": 81, "lc_cross": 84}) == [(81, True), (84, False)]
+    with pytest.raises(ValueError, match="lc_cross"):
+        tool._traffic_lights(frame, {"lc_ego_straight": 81})
+
+
+def _write_dataset(tmp_path, tool):
+    pytest.importorskip("geopandas")
+    pytest.importorskip("pyogrio")
+    root = _fake_navsim_root(tmp_path)
+    out = tmp_path / "data"
+    argv = ["--out", str(out), "--navsim-root", str(root), "--navsim-version", "v2"]
+    assert tool.main(argv + ["--families", "intersection", "--val", "0", "--train", "1", "--test", "1"]) == 0
+    return root, out
+
+
+def test_v2_dataset_logs_lights_and_fifth_frame_sensors(tmp_path):
+    tool = _tool()
+    _, out = _write_dataset(tmp_path, tool)
+    import pyogrio
+
+    gpkg = out / "maps" / tool.LOCATION / tool.LOCATIONS[tool.LOCATION] / "map.gpkg"
+    connectors = {int(f) for f in pyogrio.read_dataframe(gpkg, layer="lane_connectors", fid_as_index=True).index}
+    for split in ("e2e_tiny_trainval", "e2e_tiny_test"):
+        (log,) = sorted((out / "navsim_logs" / split).iterdir())
+        frames = pickle.loads(log.read_bytes())
+        assert len(frames) == 14
+        lights = frames[3]["traffic_lights"]
+        assert lights and all(isinstance(i, int) and isinstance(r, bool) for i, r in lights)
+        assert {i for i, _ in lights} <= connectors
+        assert any(r for _, r in lights)  # the intersection family has a red light in every frame
+        blobs = out / "sensor_blobs" / split / log.stem
+        for k in range(5):  # history frames + frame 4, the current frame of the log's second scene
+            assert (blobs / "MergedPointCloud" / f"{frames[k]['token']}.pcd").is_file()
+            assert (blobs / "CAM_F0" / f"{frames[k]['token']}.jpg").is_file()
+
+
+def _navsim_v2():
+    try:
+        from navsim.common.dataclasses import SceneFilter
+    except Exception:  # noqa: BLE001 - not importable: skip
+        return None
+    return SceneFilter if "include_synthetic_scenes" in getattr(SceneFilter, "__dataclass_fields__", {}) else None
+
+
+@pytest.mark.navsim
+def test_v2_dataset_reads_back_through_navsim_v2(tmp_path, monkeypatch):
+    if _navsim_v2() is None:
+        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see tools/navsim_e2e)")
+    tool = _tool()
+    root, out = _write_dataset(tmp_path, tool)
+    from navsim.common.dataclasses import SceneFilter, SensorConfig
+    from navsim.common.dataloader import SceneLoader
+
+    monkeypatch.setattr("navsim.common.dataclasses.NUPLAN_MAPS_ROOT", str(out / "maps"))
+    d = root / "navsim/planning/script/config/common/train_test_split/scene_filter"
+    for name, split, n in (("e2e_tiny", "e2e_tiny_trainval", 1), ("e2e_tiny_adjacent", "e2e_tiny_test", 2)):
+        cfg = {k: v for k, v in _yaml(d / f"{name}.yaml").items() if not k.startswith("_")}
+        loader = SceneLoader(
+            data_path=out / "navsim_logs" / split,
+            original_sensor_path=out / "sensor_blobs" / split,
+            scene_filter=SceneFilter(**cfg),
+            sensor_config=SensorConfig.build_all_sensors(include=[3]),
+        )
+        assert len(loader.tokens_stage_one) == n and loader.reactive_tokens_stage_two == []
+        starts = []
+        for token in loader.tokens_stage_one:
+            scene = loader.get_scene_from_token(token)
+            assert scene.frames[3].lidar.lidar_pc.shape[1] > 1000
+            assert scene.frames[3].traffic_lights
+            starts.append(scene.frames[3].timestamp)
+        if n == 2:
+            assert abs(np.diff(sorted(starts))[0] - 500_000) < 1  # adjacent: 0.5 s apart (EC pairs them)
+    assert os.path.isdir(out / "maps")
