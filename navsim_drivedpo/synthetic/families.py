@@ -413,6 +413,7 @@ def multilane_lane_change(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRI
         actors,
         promises={"lead_token": "lead", "direction": "left" if direction > 0 else "right"},
         lane_baselines=lanes,
+        route_lateral=np.where(np.abs(lat) >= w / 2, direction * w, 0.0),
         grid=grid,
     )
     return world if human_is_safe(world) else None

@@ -146,7 +146,12 @@ def frame_record(
     base = token if log_base is None else log_base
     frame_tokens = [frame_token(base, int(k), special) for k in k_of]
     frame_tokens[NUM_HISTORY - 1] = token
-    route_xy_g = place.xy(np.concatenate([world.route_path.xy, np.zeros((len(world.route_path.xy), 1))], 1))
+    route = world.route_path  # the now frame: as every suite; later frames: the lane the human is in (route_lateral)
+    if i_cur != i_w0 and world.route_lateral is not None and world.route_lateral[i_cur] != 0.0:
+        off = float(world.route_lateral[i_cur])
+        shifted = route.pose(route.s, off)
+        route = dataclasses.replace(route, xy=shifted[:, :2].copy(), heading=shifted[:, 2].copy())
+    route_xy_g = place.xy(np.concatenate([route.xy, np.zeros((len(route.xy), 1))], 1))
     cur_pose = ego_g[i_cur]
     route_ego = _to_ego(np.concatenate([route_xy_g, np.zeros((len(route_xy_g), 1))], 1), cur_pose)[:, :2]
     command = driving_command(route_ego)
@@ -254,7 +259,7 @@ def frame_record(
         ref[j, 3:5] = (c * vx + s * vy, -s * vx + c * vy)
         ref[j, 5:7] = (c * ax + s * ay, -s * ax + c * ay)
     ref[0, :3] = ego.rear_axle
-    cl_local = world.route_path
+    cl_local = route
     s_cur = 0.0  # route arc length of the ego (the now frame: 0 by construction, as every suite)
     if i_cur != i_w0:
         s_cur = float(cl_local.s[np.argmin(np.linalg.norm(cl_local.xy - world.ego_poses[i_cur, :2], axis=1))])

@@ -92,6 +92,10 @@ class LocalWorld:
     lane_baselines: Dict[str, np.ndarray] = field(default_factory=dict)
     #: lane token -> speed limit [m/s] where the family knows one (none do today)
     speed_limits: Dict[str, float] = field(default_factory=dict)
+    #: per grid step, the lateral offset [m] (left positive) from ``route_path`` of the lane the human drives in
+    #: (None = 0: the route path itself); frames after t = 0 (two-stage) take their centreline and driving
+    #: command from that lane, as NAVSIM's PDM-Closed starts from the ego's lane
+    route_lateral: Optional[np.ndarray] = None
     grid: TimeGrid = DEFAULT_GRID
 
     def __post_init__(self) -> None:

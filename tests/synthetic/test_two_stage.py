@@ -196,3 +196,19 @@ def test_cli_two_stage(tmp_path, capsys):
     assert main(["scenes", "generate", "--out", out, "--n", "1", "--quiet", "--force"]) == 0
     assert not os.path.exists(os.path.join(out, TWO_STAGE_MAPPING_NAME))
     assert len(list_scene_files(out, include_two_stage=True)) == 1
+
+
+def test_lane_change_frames_follow_the_new_lane():
+    """After the human's lane change the later frames' centreline (PDM-Closed, EP, LK) and driving command are
+    those of the lane the human drives in, as NAVSIM's PDM-Closed starts from the ego's lane."""
+    b = generate_two_stage("multilane_lane_change", 2, 0, 1)
+    now = b.now.metric
+    side = 1.0 if now.extra["promises"]["direction"] == "left" else -1.0
+    x0, y0, h = now.ego.rear_axle
+    c, s = np.cos(h), np.sin(h)
+    for f in b.pairs[0]:
+        cl = f.record.metric.centerline[:, :2] - [x0, y0]
+        lat = -s * cl[:, 0] + c * cl[:, 1]  # lateral offset in the now frame (the route path is its lane 0)
+        lane_w = now.extra["promises"].get("lane_width")
+        assert np.all(side * lat > 2.5) and np.ptp(lat) < 1e-6, (lane_w, lat.min(), lat.max())
+        assert list(f.record.scene.frames[3].ego_status.driving_command) == [0, 1, 0, 0]
