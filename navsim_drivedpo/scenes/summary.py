@@ -48,14 +48,15 @@ def summarize(directory: str) -> List[Dict]:
 
 
 def format_summary(rows: List[Dict]) -> str:
-    lines = [f"{'family':<24}{'split':<7}{'scenes':>7}{'objects/scene':>15}{'MB':>9}"]
+    sw = max([7] + [len(str(r["split"])) + 1 for r in rows])  # 7 unless a split is longer ("two_stage")
+    lines = [f"{'family':<24}{'split':<{sw}}{'scenes':>7}{'objects/scene':>15}{'MB':>9}"]
     tot = Counter()
     for r in rows:
         per_scene = r["objects"] / max(r["count"], 1)
-        lines.append(f"{r['family']:<24}{r['split']:<7}{r['count']:>7}{per_scene:>15.1f}{r['bytes'] / 1e6:>9.2f}")
+        lines.append(f"{r['family']:<24}{r['split']:<{sw}}{r['count']:>7}{per_scene:>15.1f}{r['bytes'] / 1e6:>9.2f}")
         tot["count"] += r["count"]
         tot["bytes"] += r["bytes"]
         tot["objects"] += r["objects"]
     per_scene = tot["objects"] / max(tot["count"], 1)
-    lines.append(f"{'total':<31}{tot['count']:>7}{per_scene:>15.1f}{tot['bytes'] / 1e6:>9.2f}")
+    lines.append(f"{'total':<{24 + sw}}{tot['count']:>7}{per_scene:>15.1f}{tot['bytes'] / 1e6:>9.2f}")
     return "\n".join(lines)
