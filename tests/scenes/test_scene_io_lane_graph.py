@@ -167,3 +167,27 @@ def test_json_import_rejects_a_bad_block(record, tmp_path):
     with pytest.raises(SceneFormatError) as e:
         load_scene_json_with_lane_graph(js)
     assert js in str(e.value) and "lane_graph.lanes[1].baseline" in str(e.value)
+
+
+def test_reactive_fixture_scores_the_same_through_a_scene_file(tmp_path):
+    """A NAVSIM-parity reactive fixture (pdm-scene/1 with a lane graph) imported as a scene file and exported back
+    gives the same reactive EPDMS."""
+    import os
+
+    from navsim_drivedpo.cli.main import main
+    from navsim_drivedpo.scenes.scene_json import load_scene_json_with_lane_graph
+    from navsim_drivedpo.scoring.v2.reactive import score_candidates_v2_reactive
+
+    src = os.path.join(
+        os.path.dirname(__file__), "..", "fixtures", "navsim_v2_reactive", "scenes", "straight_3lane_lead.json"
+    )
+    npz, js = str(tmp_path / "f.scene.npz"), str(tmp_path / "f.json")
+    assert main(["scenes", "import-json", src, "--out", npz]) == 0
+    assert main(["scenes", "export-json", npz, "--out", js]) == 0
+    m0, g0 = load_scene_json_with_lane_graph(src)
+    rec = load_scene(npz, with_sensors=False)
+    m2, g2 = load_scene_json_with_lane_graph(js)
+    cands = np.stack([m0.human_trajectory, 0.8 * m0.human_trajectory])
+    want = score_candidates_v2_reactive(m0, cands, 0.5, g0).score
+    for m, g in ((rec.metric, rec.lane_graph), (m2, g2)):
+        np.testing.assert_array_equal(score_candidates_v2_reactive(m, cands, 0.5, g).score, want)
