@@ -16,6 +16,12 @@ def _cmd_submit(a) -> int:
         expected_two = None
         if a.stage_two_tokens or a.stage_two_scenes:
             expected_two = expected_tokens(a.stage_two_scenes, None, a.stage_two_tokens)
+        if a.two_stage:
+            if not a.scenes:
+                raise ValueError("--check --two-stage MAPPING needs --scenes DIR (where the mapping's frames are)")
+            from ..evaluation.submission import two_stage_tokens
+
+            expected, expected_two, _ = two_stage_tokens(a.scenes, a.two_stage, a.split)
         report = check_submission_file(a.check, expected, expected_two)
         print(report.format())
         return OK if report.ok else FAILURE
@@ -32,7 +38,7 @@ def _cmd_submit(a) -> int:
     missing = [f"--{k.replace('_', '-')}" for k in _REQUIRED if not getattr(a, k)]
     if missing:
         raise ValueError(f"submit: missing {' '.join(missing)} (or use --check FILE / --convert FILE)")
-    check_output(a.out, (a.split_tokens, a.checkpoint, a.agent), force=a.force)
+    check_output(a.out, (a.split_tokens, a.checkpoint, a.agent, a.two_stage), force=a.force)
     from ..evaluation.common import load_agent
 
     agent = load_agent(a.agent, a.checkpoint)
@@ -50,6 +56,7 @@ def _cmd_submit(a) -> int:
         progress=not a.quiet,
         navsim_format=a.format,
         stage_two_scenes=a.stage_two_scenes,
+        two_stage=a.two_stage,
     )
     print(report.format())
     print(f"wrote {a.out} ({report.num_tokens} tokens)")
@@ -83,6 +90,12 @@ def register(sub) -> None:
         "--stage-two-scenes",
         metavar="DIR",
         help="v2: scene files of the second-stage frames (two-stage splits); omitted = no second stage",
+    )
+    s.add_argument(
+        "--two-stage",
+        metavar="MAPPING",
+        help="v2: a two-stage split's mapping file (reactive_all_mapping; NAVSIM's split YAML works): first stage = "
+        "the now / previous frames of the pairs in --split, second stage = their second-stage frames, from --scenes",
     )
     s.add_argument(
         "--stage-two-tokens", metavar="FILE", help="v2 --check: the second stage's full token list, one per line"

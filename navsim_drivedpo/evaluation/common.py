@@ -9,7 +9,7 @@ from ..common.atomic import atomic_write_bytes, atomic_write_text  # noqa: F401 
 from dataclasses import dataclass
 from typing import Any, Iterable, List, Optional, Sequence, Union
 
-from ..scenes.io import MANIFEST_NAME, SCENE_SUFFIX, list_scene_files
+from ..scenes.io import MANIFEST_NAME, SCENE_SUFFIX, TWO_STAGE_DIR, list_scene_files
 
 __all__ = [
     "BUILTIN_AGENTS",
@@ -86,12 +86,17 @@ def _split_of_rel(rel: str) -> Optional[str]:
     return parts[0] if len(parts) > 1 else None
 
 
-def select_scenes(scenes: Union[str, Sequence[str]], split: Optional[str] = None) -> List[SceneEntry]:
+def select_scenes(
+    scenes: Union[str, Sequence[str]], split: Optional[str] = None, include_two_stage: bool = False
+) -> List[SceneEntry]:
     """The scene files to evaluate, sorted by token.
 
     ``scenes`` is a directory (its ``manifest.json`` gives token / family / split per file; files not in the
     manifest get their split from the first sub-folder, as ``generate_suite`` lays them out) or a list of
-    ``*.scene.npz`` paths (split from the parent folder name). ``split`` keeps only that split.
+    ``*.scene.npz`` paths (split from the parent folder name). ``split`` keeps only that split. The extra frames
+    of a two-stage suite (split ``two_stage``: previous and second-stage frames, ``scenes generate --two-stage``)
+    are left out unless ``include_two_stage`` or ``split="two_stage"``: a one-stage evaluation, a cache or a
+    submission of the directory sees the suite's own scenes only.
     """
     entries: List[SceneEntry] = []
     if isinstance(scenes, (str, os.PathLike)):
@@ -107,7 +112,7 @@ def select_scenes(scenes: Union[str, Sequence[str]], split: Optional[str] = None
                 p = os.path.normpath(os.path.join(d, e["file"]))
                 seen.add(p)
                 entries.append(SceneEntry(p, str(e["token"]), e.get("family"), e.get("split")))
-        for p in list_scene_files(d):
+        for p in list_scene_files(d, include_two_stage=include_two_stage):
             p = os.path.normpath(p)
             if p not in seen:
                 entries.append(SceneEntry(p, token_of_path(p), None, _split_of_rel(os.path.relpath(p, d))))
@@ -120,6 +125,8 @@ def select_scenes(scenes: Union[str, Sequence[str]], split: Optional[str] = None
             )
     if split is not None:
         entries = [e for e in entries if e.split == split]
+    elif not include_two_stage:
+        entries = [e for e in entries if e.split != TWO_STAGE_DIR]
     entries.sort(key=lambda e: e.token)
     return entries
 

@@ -39,10 +39,10 @@ import numpy as np
 import pandas as pd
 
 from ..scoring.metric_sets import V2 as _V2
-from .common import SceneEntry, atomic_write_text, select_scenes
+from .common import atomic_write_text
 from .evaluate import CSV_NAME, FAILURES_NAME, SUMMARY_NAME, Failure, _agent_name, call_agent, trajectory_array
 from .two_stage import METRIC_COLUMNS, SUMMARY_TOKENS, compute_final_scores, create_scene_aggregators, stage_table
-from .two_stage_mapping import Mapping, read_mapping, restrict_mapping, stage_of_tokens
+from .two_stage_mapping import Mapping, resolve_frames, stage_of_tokens
 
 __all__ = [
     "TRAFFIC_POLICIES",
@@ -178,15 +178,6 @@ def aggregate(score_df: pd.DataFrame, mapping: Mapping) -> Tuple[pd.DataFrame, b
     return stage_table(fb, mapping, valid=False), False, reason
 
 
-def _index_scenes(entries: Sequence[SceneEntry]) -> Dict[str, SceneEntry]:
-    by_token: Dict[str, SceneEntry] = {}
-    for e in entries:
-        if e.token in by_token:
-            raise ValueError(f"--scenes: token {e.token} has two scene files: {by_token[e.token].path} and {e.path}")
-        by_token[e.token] = e
-    return by_token
-
-
 def evaluate_two_stage(
     agent: Any,
     scenes: str,
@@ -210,20 +201,7 @@ def evaluate_two_stage(
 
     if traffic not in TRAFFIC_POLICIES:
         raise ValueError(f"--traffic: expected one of {', '.join(TRAFFIC_POLICIES)}, got {traffic!r}")
-    mapping = read_mapping(mapping_path)
-    index = _index_scenes(select_scenes(scenes))
-    originals = None if split is None else [e.token for e in select_scenes(scenes, split)]
-    mapping = restrict_mapping(mapping, originals)
-    if not mapping:
-        raise ValueError(f"--two-stage: no pair of {mapping_path} has a frame in split '{split}' of {scenes}")
-    stage = stage_of_tokens(mapping)
-    missing = [t for t in stage if t not in index]
-    if missing:
-        raise ValueError(
-            f"--two-stage: {len(missing)} token(s) of {mapping_path} have no scene file in {scenes}: "
-            + ", ".join(missing[:5])
-            + (" ..." if len(missing) > 5 else "")
-        )
+    mapping, stage, index = resolve_frames(scenes, mapping_path, split)
 
     def load(token: str) -> Any:
         return load_scene(index[token].path)

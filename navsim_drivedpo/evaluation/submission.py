@@ -26,7 +26,7 @@ import os
 import pickle
 import traceback
 from dataclasses import dataclass, field
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Union
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -385,12 +385,16 @@ def create_submission(
     progress: bool = False,
     navsim_format: str = "v1.1",
     stage_two_scenes: Optional[Union[str, Sequence[str]]] = None,
+    two_stage: Optional[str] = None,
 ) -> CheckReport:
     """NAVSIM's ``run_create_submission_pickle`` on our scene files, plus validation before writing.
 
     navsim_format ``v2`` writes NAVSIM v2's two-stage dict: the first stage over the split's scenes, the second
     over ``stage_two_scenes`` (scene files of the second-stage frames; None = a split without a second stage,
-    written as an empty dict, as NAVSIM v2 does for navtest)."""
+    written as an empty dict, as NAVSIM v2 does for navtest). ``two_stage``: a mapping file
+    (``reactive_all_mapping``, evaluation/two_stage_mapping.py) instead: the first stage is every now / previous
+    frame of the pairs with a frame in ``split`` (NAVSIM's ``tokens_stage_one``), the second every frame of their
+    second-stage pairs (``reactive_tokens_stage_two``), all looked up in ``scenes`` (a two-stage suite)."""
     from ..agent.protocol import input_kind_of
 
     if input_kind_of(agent) != "agent_input":
@@ -398,6 +402,12 @@ def create_submission(
             f"a submission gets only the AgentInput: {type(agent).__name__} is privileged "
             f"(input_kind {input_kind_of(agent)!r}; NAVSIM's run_create_submission_pickle raises the same "
             "for requires_scene=True)"
+        )
+    if two_stage is not None:
+        if navsim_format != "v2" or stage_two_scenes is not None or split_tokens:
+            raise SubmissionError("--two-stage: needs --format v2, without --stage-two-scenes / --split-tokens")
+        return _create_two_stage_submission(
+            agent, scenes, out, two_stage, split, initialize, progress, team_name, authors, email, institution, country
         )
     entries = select_scenes(scenes, split)
     expected = expected_tokens(scenes, split, split_tokens)
@@ -427,6 +437,50 @@ def create_submission(
             raise SubmissionError(f"{e}\nthe agent failed on {len(failures)} tokens:\n{msg}{more}") from None
         raise
     return report
+
+
+def two_stage_tokens(
+    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None
+) -> Tuple[List[str], List[str], Dict[str, Any]]:
+    """(first-stage tokens, second-stage tokens, token -> SceneEntry) of a two-stage split: the pairs of the
+    mapping file with a now or previous frame in ``split`` (all pairs when None), NAVSIM's ``tokens_stage_one`` /
+    ``reactive_tokens_stage_two``; every token must have a scene file in ``scenes``."""
+    from .two_stage_mapping import resolve_frames
+
+    try:
+        _, stage, index = resolve_frames(scenes, mapping_path, split)
+    except ValueError as e:
+        raise SubmissionError(str(e)) from None
+    one = [t for t, s in stage.items() if s == "original"]
+    two = [t for t, s in stage.items() if s == "synthetic"]
+    return one, two, index
+
+
+def _create_two_stage_submission(
+    agent: Any,
+    scenes: Union[str, Sequence[str]],
+    out: str,
+    mapping_path: str,
+    split: Optional[str],
+    initialize: bool,
+    progress: bool,
+    *meta: str,
+) -> CheckReport:
+    """The v2 submission of a two-stage split given by its mapping file (see :func:`create_submission`)."""
+    one, two, index = two_stage_tokens(scenes, mapping_path, split)
+    if initialize:
+        agent.initialize()
+    preds, failures = compute_predictions(agent, [index[t] for t in one], progress=progress)
+    second, failures_two = compute_predictions(agent, [index[t] for t in two], progress=progress)
+    failures += failures_two
+    sub = build_submission(preds, *meta, "v2", second)
+    try:
+        return write_submission(out, sub, one, two)
+    except SubmissionError as e:
+        if failures:
+            msg = "\n".join(f"  {t}: {err}" for t, err, _ in failures[:_LIST_MAX])
+            raise SubmissionError(f"{e}\nthe agent failed on {len(failures)} tokens:\n{msg}") from None
+        raise
 
 
 # --------------------------------------------------------------------------------- load / convert

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any, Dict, Iterable, List, Optional, Set, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple, Union
 
 from ..common.errors import SceneFormatError
 
@@ -122,3 +122,33 @@ def stage_of_tokens(mapping: Mapping) -> Dict[str, str]:
                     raise ValueError(f"token {t!r} is both a stage-one and a stage-two frame of the mapping")
                 stage[t] = "synthetic"
     return stage
+
+
+def resolve_frames(
+    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None
+) -> Tuple[Mapping, Dict[str, str], Dict[str, Any]]:
+    """(mapping, ``{token: "original" | "synthetic"}``, ``{token: SceneEntry}``) of a two-stage split: the pairs
+    of ``mapping_path`` with a now or previous frame in ``split`` of ``scenes`` (all pairs when None; NAVSIM
+    keeps those in its scene filter), every frame of them looked up in ``scenes`` including a two-stage suite's
+    extra frames. ValueError when no pair is left or a frame has no scene file (before anything runs)."""
+    from .common import select_scenes
+
+    mapping = read_mapping(mapping_path)
+    if split is not None:
+        mapping = restrict_mapping(mapping, [e.token for e in select_scenes(scenes, split)])
+    if not mapping:
+        raise ValueError(f"--two-stage: no pair of {mapping_path} has a frame in split '{split}' of {scenes}")
+    stage = stage_of_tokens(mapping)
+    index: Dict[str, Any] = {}
+    for e in select_scenes(scenes, include_two_stage=True):
+        if e.token in index:
+            raise ValueError(f"--scenes: token {e.token} has two scene files: {index[e.token].path} and {e.path}")
+        index[e.token] = e
+    missing = [t for t in stage if t not in index]
+    if missing:
+        raise ValueError(
+            f"--two-stage: {len(missing)} token(s) of {mapping_path} have no scene file in {scenes}: "
+            + ", ".join(missing[:5])
+            + (" ..." if len(missing) > 5 else "")
+        )
+    return mapping, stage, index
