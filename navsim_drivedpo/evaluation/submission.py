@@ -73,6 +73,7 @@ class CheckReport:
     problems: List[str] = field(default_factory=list)  # the file would be rejected / mis-scored
     warnings: List[str] = field(default_factory=list)  # loadable, but worth knowing
     num_tokens: int = 0
+    num_tokens_stage_two: int = 0  # v2: the second stage's predicted tokens
     class_paths: List[str] = field(default_factory=list)
     missing: List[str] = field(default_factory=list)
 
@@ -82,8 +83,9 @@ class CheckReport:
 
     def format(self) -> str:
         lines = [
-            f"{'OK' if self.ok else 'INVALID'}: {self.num_tokens} predicted tokens; trajectory classes: "
-            f"{', '.join(self.class_paths) or '-'}"
+            f"{'OK' if self.ok else 'INVALID'}: {self.num_tokens} predicted tokens"
+            + (f" + {self.num_tokens_stage_two} second-stage" if self.num_tokens_stage_two else "")
+            + f"; trajectory classes: {', '.join(self.class_paths) or '-'}"
         ]
         lines += [f"  problem: {p}" for p in self.problems]
         lines += [f"  warning: {w}" for w in self.warnings]
@@ -212,6 +214,8 @@ def _check_prediction_list(
         report.warnings += [pre + x for x in sub_report.warnings if pre + x not in report.warnings]
         if key != STAGE_KEYS[1]:  # num_tokens counts the split's (first-stage) predictions
             report.num_tokens = max(report.num_tokens, sub_report.num_tokens)
+        else:
+            report.num_tokens_stage_two = max(report.num_tokens_stage_two, sub_report.num_tokens)
         report.class_paths += [c for c in sub_report.class_paths if c not in report.class_paths]
         report.missing = sorted(set(report.missing) | set(sub_report.missing))
 

@@ -63,6 +63,7 @@ def test_submit_two_stage_and_check(suite, tmp_path, capsys):
     capsys.readouterr()
     assert main(["submit", "--check", out, "--scenes", d, "--two-stage", mp]) == 0
     checked = capsys.readouterr().out
+    assert "OK: 4 predicted tokens + 8 second-stage" in checked
     assert "not in the split" not in checked and "second-stage completeness not checked" not in checked
     # without the mapping the previous frames are outside the scenes' own set: named, as NAVSIM would ignore them
     assert main(["submit", "--check", out, "--scenes", d]) == 0
