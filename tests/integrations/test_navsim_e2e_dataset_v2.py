@@ -143,3 +143,46 @@ def test_v2_dataset_reads_back_through_navsim_v2(tmp_path, monkeypatch):
         if n == 2:
             assert abs(np.diff(sorted(starts))[0] - 500_000) < 1  # adjacent: 0.5 s apart (EC pairs them)
     assert os.path.isdir(out / "maps")
+
+
+@pytest.mark.navsim
+def test_two_stage_split_reads_back_through_navsim_v2(tmp_path, monkeypatch):
+    """tools/navsim_e2e/make_two_stage_v2.py: synthetic pairs that NAVSIM v2.2's SceneLoader loads as stage two."""
+    if _navsim_v2() is None:
+        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see tools/navsim_e2e)")
+    tool = _tool()
+    root, out = _write_dataset(tmp_path, tool)
+    monkeypatch.setattr("navsim.common.dataclasses.NUPLAN_MAPS_ROOT", str(out / "maps"))
+    spec = importlib.util.spec_from_file_location("navsim_e2e_two_stage", TOOL.parent / "make_two_stage_v2.py")
+    two = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(two)
+    assert two.main(["--data", str(out), "--navsim-root", str(root)]) == 0
+
+    from navsim.common.dataclasses import SceneFilter, SensorConfig
+    from navsim.common.dataloader import SceneLoader
+
+    cfg_dir = root / "navsim/planning/script/config/common/train_test_split"
+    split = _yaml(cfg_dir / "e2e_tiny_two_stage.yaml")
+    cfg = {k: v for k, v in _yaml(cfg_dir / "scene_filter/e2e_tiny_two_stage.yaml").items() if not k.startswith("_")}
+    loader = SceneLoader(
+        data_path=out / "navsim_logs" / split["data_split"],
+        original_sensor_path=out / "sensor_blobs" / split["data_split"],
+        scene_filter=SceneFilter(**cfg),
+        synthetic_sensor_path=out / "navhard_two_stage" / "sensor_blobs",
+        synthetic_scenes_path=out / "navhard_two_stage" / "synthetic_scene_pickles",
+        sensor_config=SensorConfig.build_all_sensors(include=[3]),
+    )
+    ((now, prev, pairs),) = split["reactive_all_mapping"]
+    assert sorted(loader.tokens_stage_one) == sorted([now, prev])
+    synthetic = [t for pair in pairs for t in pair]
+    assert len(synthetic) == 4 and all(len(t) == 17 for t in synthetic)  # NAVSIM: 17 characters = synthetic
+    assert sorted(loader.reactive_tokens_stage_two) == sorted(synthetic)
+    for syn, orig in ((pairs[0][0], now), (pairs[0][1], prev)):
+        s, o = loader.get_scene_from_token(syn), loader.get_scene_from_token(orig)
+        assert s.scene_metadata.corresponding_original_scene == o.frames[-1].token
+        assert s.scene_metadata.corresponding_original_initial_token == orig
+        ds = np.asarray(s.frames[3].ego_status.ego_pose[:2]) - np.asarray(o.frames[3].ego_status.ego_pose[:2])
+        assert abs(np.hypot(*ds) - 0.3) < 1e-6  # the ego moved 0.3 m sideways
+        assert s.frames[3].lidar.lidar_pc.shape[1] > 1000 and s.frames[3].cameras.cam_f0.image is not None
+        agent_input = loader.get_agent_input_from_token(syn)
+        assert agent_input.ego_statuses[-1].ego_pose.shape == (3,)

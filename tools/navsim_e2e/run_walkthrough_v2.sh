@@ -55,7 +55,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*\|two-stage: .*\|Final extended pdm score of valid results: [0-9.]*\|wrote [0-9]* synthetic scenes [^;]*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
@@ -73,6 +73,17 @@ cols = ['no_at_fault_collisions', 'drivable_area_compliance', 'driving_direction
         'ego_progress', 'time_to_collision_within_bound', 'lane_keeping', 'history_comfort', 'two_frame_extended_comfort', 'score']
 names = ['NC', 'DAC', 'DDC', 'TLC', 'EP', 'TTC', 'LK', 'HC', 'EC', 'EPDMS']
 print('average_all_frames:', ', '.join(f'{n} {float(avg[c]):.4f}' for n, c in zip(names, cols)), f'({len(rows) - 1} tokens)')
+" "$1"
+}
+
+# the two-stage CSV's summary rows (NAVSIM v2.2 run_pdm_score.py)
+csv_two_stage() {
+    python -c "
+import csv, sys
+rows = {r['token']: r for r in csv.DictReader(open(sys.argv[1]))}
+keys = ['extended_pdm_score_stage_one', 'extended_pdm_score_stage_two', 'extended_pdm_score_combined']
+n1 = sum(len(t) == 16 for t in rows); n2 = sum(len(t) == 17 for t in rows)
+print('two-stage:', ', '.join(f'{k} {float(rows[k][\"score\"]):.4f}' for k in keys), f'({n1} original, {n2} synthetic tokens)')
 " "$1"
 }
 
@@ -138,20 +149,32 @@ first, second = sub[\"first_stage_predictions\"][0], sub[\"second_stage_predicti
 t = next(iter(first.values()))
 print(\"submission: keys\", sorted(sub), \"-\", len(first), \"first-stage and\", len(second), \"second-stage trajectories of\", t.poses.shape, \"poses at\", t.trajectory_sampling.interval_length, \"s\")
 " '"$SUB"
-# NAVSIM v2.2 as shipped: a one-stage filter whose reactive_synthetic_initial_tokens is null (navtest's) makes the
-# script fail on the second stage (TypeError); expected exit 1, not counted as a failure of the walk-through
+# NAVSIM v2.2 as shipped: its one-stage filters (navtest's here, its log / token lists cleared so that it reads the
+# tiny logs) leave reactive_synthetic_initial_tokens null, and the script fails on the second stage (TypeError);
+# expected exit 1, not counted as a failure of the walk-through. Then the same with the key added as [] (exit 0).
+NAVTEST_FILTER='train_test_split/scene_filter=navtest train_test_split.scene_filter.log_names=null train_test_split.scene_filter.tokens=null'
 FAILED_BEFORE=$FAILED
-step 6_submission_null_stage_two 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
-    experiment_name=drivedpo_submission_null train_test_split=e2e_tiny_test \
-    train_test_split.scene_filter.reactive_synthetic_initial_tokens=null \
+step 6_submission_navtest_filter 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
+    experiment_name=drivedpo_submission_navtest_filter train_test_split=e2e_tiny_test '"$NAVTEST_FILTER"' \
     agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
     team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
     "agent.checkpoint_path='"'$CK2'"'"'
-if [ $? = 1 ] && grep -q "TypeError: 'NoneType' object is not iterable" "$LOGS/6_submission_null_stage_two.log"; then
+if [ $? = 1 ] && grep -q "TypeError: 'NoneType' object is not iterable" "$LOGS/6_submission_navtest_filter.log"; then
     FAILED=$FAILED_BEFORE
 else
     FAILED=1
 fi
+step 6_submission_navtest_filter_empty_stage_two 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
+    experiment_name=drivedpo_submission_navtest_filter_fixed train_test_split=e2e_tiny_test '"$NAVTEST_FILTER"' \
+    "+train_test_split.scene_filter.reactive_synthetic_initial_tokens=[]" \
+    agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
+    team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
+    "agent.checkpoint_path='"'$CK2'"'"'
+step 6_submission_navtest_filter_content "python -c \"
+import pickle, sys
+sub = pickle.load(open(sys.argv[1], 'rb'))
+print('submission: keys', sorted(sub), '-', len(sub['first_stage_predictions'][0]), 'first-stage and', len(sub['second_stage_predictions'][0]), 'second-stage trajectories')
+\" $(newest "$NAVSIM_EXP_ROOT/drivedpo_submission_navtest_filter_fixed/*/submission.pkl")"
 
 # step 7: NAVSIM's CSV of the agent's own trajectories (40 poses) against our per-anchor EPDMS of the same anchors
 step 7_submission_40_poses 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
@@ -163,11 +186,37 @@ step 7_compare_csv "python $HERE/compare_csv_v2.py --csv $(newest "$NAVSIM_EXP_R
     --submission $(newest "$NAVSIM_EXP_ROOT/drivedpo_submission_40/*/submission.pkl") \
     --pdms-cache \$NAVSIM_EXP_ROOT/drivedpo_epdms_navtest --anchors \$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy"
 
+# step 8 (two-stage): a tiny navhard-like split (make_two_stage_v2.py: perturbed synthetic copies of the test
+# scenes, NAVSIM's default synthetic paths), NAVSIM v2.2's metric caching of it, its two-stage run_pdm_score.py
+# (reactive IDM traffic in both stages), the human agent on it, and a two-stage submission
+step 8_two_stage_scenes "python $HERE/make_two_stage_v2.py --data \$OPENSCENE_DATA_ROOT --navsim-root \$NAVSIM_DEVKIT_ROOT"
+step 8_metric_cache_two_stage 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_metric_caching.py train_test_split=e2e_tiny_two_stage \
+    metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_two_stage'
+step 8_pdm_score_two_stage 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=drivedpo_agent \
+    experiment_name=drivedpo_eval_two_stage train_test_split=e2e_tiny_two_stage \
+    agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_two_stage \
+    "agent.checkpoint_path='"'$CK2'"'"'
+step 8_csv_two_stage "csv_two_stage $(newest "$NAVSIM_EXP_ROOT/drivedpo_eval_two_stage/*/*.csv")"
+step 8_pdm_score_two_stage_human_agent 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=human_agent \
+    experiment_name=human_eval_two_stage train_test_split=e2e_tiny_two_stage metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_two_stage'
+step 8_csv_two_stage_human_agent "csv_two_stage $(newest "$NAVSIM_EXP_ROOT/human_eval_two_stage/*/*.csv")"
+step 8_submission_two_stage 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
+    experiment_name=drivedpo_submission_two_stage train_test_split=e2e_tiny_two_stage \
+    agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
+    team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
+    "agent.checkpoint_path='"'$CK2'"'"'
+# the split's tokens: stage one = the original (16-character) tokens of the two-stage metric cache, stage two = the
+# synthetic (17-character) ones
+ls "$NAVSIM_EXP_ROOT"/metric_cache_two_stage/*/unknown | grep -v ":" | grep . | awk 'length($0) == 16' | sort > "$NAVSIM_EXP_ROOT/two_stage_tokens_one.txt"
+ls "$NAVSIM_EXP_ROOT"/metric_cache_two_stage/*/unknown | grep -v ":" | grep . | awk 'length($0) == 17' | sort > "$NAVSIM_EXP_ROOT/two_stage_tokens_two.txt"
+step 8_submit_check_two_stage "drivedpo submit --check $(newest "$NAVSIM_EXP_ROOT/drivedpo_submission_two_stage/*/submission.pkl") \
+    --split-tokens \$NAVSIM_EXP_ROOT/two_stage_tokens_one.txt --stage-two-tokens \$NAVSIM_EXP_ROOT/two_stage_tokens_two.txt"
+
 {
     echo
     echo "Checkpoints: stage 1 \`${CK1#$E2E_ROOT/}\`, stage 2 \`${CK2#$E2E_ROOT/}\` (under \$E2E_ROOT)."
     echo "Stage 2's composed config: $(grep -h "init_checkpoint_path\|^  loss" "$NAVSIM_EXP_ROOT"/drivedpo_stage2_dpo/*/code/hydra/config.yaml 2>/dev/null | sed 's/^ *//' | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | paste -sd ';' -)"
-    echo "6_submission_null_stage_two is expected to exit 1 (NAVSIM v2.2's own limitation, docs/navsim_v2.md)."
+    echo "6_submission_navtest_filter is expected to exit 1 (NAVSIM v2.2's own limitation, docs/navsim_v2.md)."
     echo
     echo "The commands as run (checkpoint paths expanded): logs/commands.txt; each step's output: logs/<step>.log."
 } >> "$SUMMARY"
