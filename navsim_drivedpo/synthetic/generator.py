@@ -33,7 +33,7 @@ from ..scenes.v2_block import V2Block
 from .families import FAMILIES
 from .render import history_sensors
 from .sensors import raycast_lidar
-from .world import EGO_D, FRAME_IDX, LocalWorld
+from .world import DEFAULT_SPEED_LIMIT_MPS, EGO_D, FRAME_IDX, LocalWorld
 
 NUM_HISTORY = 4
 NUM_FUTURE = 10
@@ -296,8 +296,8 @@ def frame_record(
 def lane_graph_of(world: LocalWorld, place: Placement) -> LaneGraph:
     """The world's lane graph in global coordinates (scenes/lane_graph.py): every LANE / LANE_CONNECTOR of the
     whole map (not radius-filtered), in map order, with its baseline (``world.lane_baselines``: the midline in
-    driving direction, ~1 m spacing) and speed limit (``world.speed_limits``, NaN = none: IDM's 10 m/s), and every
-    INTERSECTION polygon."""
+    driving direction, ~1 m spacing) and speed limit (``world.speed_limits``, else ``DEFAULT_SPEED_LIMIT_MPS``), and
+    every INTERSECTION polygon."""
     tokens, layers, polys, bases, speeds, inters = [], [], [], [], [], []
     for o in world.map_objects:
         if o.layer == "INTERSECTION":
@@ -309,7 +309,7 @@ def lane_graph_of(world: LocalWorld, place: Placement) -> LaneGraph:
             layers.append(o.layer)
             polys.append(place.xy(np.asarray(o.exterior, np.float64)))
             bases.append(place.xy(np.asarray(world.lane_baselines[o.token], np.float64)))
-            speeds.append(float(world.speed_limits.get(o.token, np.nan)))
+            speeds.append(float(world.speed_limits.get(o.token, DEFAULT_SPEED_LIMIT_MPS)))
     return LaneGraph(tokens, layers, polys, bases, np.asarray(speeds, np.float64), inters)
 
 

@@ -74,6 +74,12 @@ class Actor:
         return Actor(token, type_, tuple(size), np.tile(np.asarray(pose, float), (n, 1)), np.ones(n, bool))
 
 
+#: speed limit of a synthetic lane in its lane graph [m/s]: 35 mph, a US urban arterial's (nuPlan's maps carry one per
+#: lane; NAVSIM's IDM agents drive towards it). Above every synthetic vehicle's speed (<= 15 m/s), so reactive IDM
+#: traffic keeps the logged speeds instead of slowing to the IDM default of 10 m/s a lane without a limit gets.
+DEFAULT_SPEED_LIMIT_MPS = 35 * 0.44704
+
+
 @dataclass
 class LocalWorld:
     """Everything a family produces (local frame). Per-step arrays are on ``grid`` (T10 by default)."""
@@ -90,7 +96,8 @@ class LocalWorld:
     paint: List[np.ndarray] = field(default_factory=list)  # extra white ground paint rings (K, 2), sensors only
     #: lane / lane-connector token -> (B, 2) local baseline (lane midline in driving direction, B >= 3)
     lane_baselines: Dict[str, np.ndarray] = field(default_factory=dict)
-    #: lane token -> speed limit [m/s] where the family knows one (none do today)
+    #: lane token -> speed limit [m/s] where a family sets its own; every other lane gets
+    #: :data:`DEFAULT_SPEED_LIMIT_MPS` in the lane graph
     speed_limits: Dict[str, float] = field(default_factory=dict)
     #: per grid step, the lateral offset [m] (left positive) from ``route_path`` of the lane the human drives in
     #: (None = 0: the route path itself); frames after t = 0 (two-stage) take their centreline and driving

@@ -9,6 +9,7 @@ from navsim_drivedpo.scoring.v2.reactive import ReactiveWorld, score_candidates_
 from navsim_drivedpo.simulation.traffic_idm import simulate_idm
 from navsim_drivedpo.synthetic.families import FAMILIES
 from navsim_drivedpo.synthetic.generator import generate_scene, generate_suite
+from navsim_drivedpo.synthetic.world import DEFAULT_SPEED_LIMIT_MPS
 
 
 @pytest.mark.parametrize("family", list(FAMILIES))
@@ -25,7 +26,7 @@ def test_every_lane_has_a_baseline_inside_its_polygon(family):
         assert np.all(np.linalg.norm(np.diff(base, axis=0), axis=1) <= 1.0 + 1e-9), tok  # ~1 m spacing
         inside = shapely.contains_xy(shapely.buffer(shapely.Polygon(poly), 1e-6), base[:, 0], base[:, 1])
         assert inside.all(), tok
-    assert np.isnan(g.speed_limits).all()  # no family knows a speed limit: IDM's default
+    assert np.all(g.speed_limits == DEFAULT_SPEED_LIMIT_MPS)  # 35 mph: above every synthetic vehicle's speed
     if family == "intersection":
         assert len(g.intersections) == 1 and {"lc_ego_straight", "lc_cross"} <= set(g.tokens)
 

@@ -106,7 +106,8 @@ def test_splits_caches_and_training_see_only_the_originals(suites):
         if select_scenes(plain, split):
             got = [os.path.relpath(f, ts) for f in select_scene_files(ts, split)]
             assert got == [os.path.relpath(f, plain) for f in select_scene_files(plain, split)]
-    assert len(select_scenes(ts)) == 18  # the two-stage evaluation indexes every frame
+    assert len(select_scenes(ts)) == 3  # a one-stage selection: the originals only
+    assert len(select_scenes(ts, include_two_stage=True)) == 18  # the two-stage evaluation indexes every frame
 
 
 def test_frames_are_one_world_at_the_right_times(suites):
