@@ -186,3 +186,26 @@ def test_two_stage_split_reads_back_through_navsim_v2(tmp_path, monkeypatch):
         assert s.frames[3].lidar.lidar_pc.shape[1] > 1000 and s.frames[3].cameras.cam_f0.image is not None
         agent_input = loader.get_agent_input_from_token(syn)
         assert agent_input.ego_statuses[-1].ego_pose.shape == (3,)
+
+
+def test_v2_check_tools_follow_the_v2_metric_set():
+    """check_parity_v2.py / compare_csv_v2.py compare NAVSIM's columns named by scoring.metric_sets.V2; the CSV
+    check's score is the v2 EPDMS without EC, and NAVSIM's (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16 with it."""
+    from navsim_drivedpo.scoring.metric_sets import V2
+
+    tools = {}
+    for name in ("check_parity_v2", "compare_csv_v2"):
+        spec = importlib.util.spec_from_file_location(f"navsim_e2e_{name}", TOOL.parent / f"{name}.py")
+        tools[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(tools[name])
+    assert dict(tools["compare_csv_v2"].METRICS) == V2.navsim_names
+    assert dict(tools["check_parity_v2"].METRICS) == {**V2.navsim_names, "epdms": "score"}
+    rng = np.random.default_rng(0)
+    score = tools["compare_csv_v2"].score_with_ec
+    for _ in range(50):
+        m = {k: float(rng.choice(V2.discrete_values[k])) if k != "ep" else float(rng.uniform()) for k in V2.names}
+        assert score(m, float("nan")) == pytest.approx(float(V2.score(m)), abs=1e-15)
+        ec = float(rng.integers(0, 2))
+        prod = m["nc"] * m["dac"] * m["tlc"] * m["ddc"]
+        weighted = 5 * m["ep"] + 5 * m["ttc"] + 2 * m["lk"] + 2 * m["hc"] + 2 * ec
+        assert score(m, ec) == pytest.approx(prod * weighted / 16, abs=1e-15)

@@ -30,18 +30,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-# (our cache's key, NAVSIM v2.2's score-row column)
-METRICS = (
-    ("nc", "no_at_fault_collisions"),
-    ("dac", "drivable_area_compliance"),
-    ("ddc", "driving_direction_compliance"),
-    ("tlc", "traffic_light_compliance"),
-    ("ep", "ego_progress"),
-    ("ttc", "time_to_collision_within_bound"),
-    ("lk", "lane_keeping"),
-    ("hc", "history_comfort"),
-    ("epdms", "score"),
-)
+from navsim_drivedpo.scoring.metric_sets import V2  # noqa: E402
+
+# (our cache's key, NAVSIM v2.2's score-row column): the v2 metric set's names (scoring/metric_sets.py)
+METRICS = tuple((m, V2.navsim_names[m]) for m in V2.names) + (("epdms", "score"),)
 
 
 def scorer_parts():

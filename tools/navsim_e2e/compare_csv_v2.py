@@ -30,24 +30,23 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-METRICS = (
-    ("nc", "no_at_fault_collisions"),
-    ("dac", "drivable_area_compliance"),
-    ("ddc", "driving_direction_compliance"),
-    ("tlc", "traffic_light_compliance"),
-    ("ep", "ego_progress"),
-    ("ttc", "time_to_collision_within_bound"),
-    ("lk", "lane_keeping"),
-    ("hc", "history_comfort"),
-)
+from navsim_drivedpo.scoring.metric_sets import V2  # noqa: E402
+
+# (our cache's key, NAVSIM v2.2's CSV column): the v2 metric set's names (scoring/metric_sets.py)
+METRICS = tuple((m, V2.navsim_names[m]) for m in V2.names)
 
 
 def score_with_ec(m, ec: float) -> float:
-    """NAVSIM v2.2's final score of one row (compute_final_scores): EC and its weight 2 added when EC is known."""
-    prod = m["nc"] * m["dac"] * m["ddc"] * m["tlc"]
-    num, den = 5 * m["ep"] + 5 * m["ttc"] + 2 * m["lk"] + 2 * m["hc"], 14.0
+    """NAVSIM v2.2's final score of one row (compute_final_scores): the one-stage EPDMS of the v2 metric set, with
+    EC and its weight (2) added to the weighted average when EC is known (not NaN)."""
+    prod = 1.0
+    for k in V2.multipliers:
+        prod = prod * m[k]
+    num, den = 0.0, V2.total_weight
+    for k, w in V2.weights.items():
+        num = num + m[k] * w
     if not math.isnan(ec):
-        num, den = num + 2 * ec, den + 2.0
+        num, den = num + ec * V2.optional_weights["ec"], den + V2.optional_weights["ec"]
     return prod * num / den
 
 
