@@ -114,9 +114,11 @@ class MapBuilder:
         self._next += 1
         return self._next - 1
 
-    def add_scene(self, world, place) -> Dict[str, str]:
+    def add_scene(self, world, place, speed_limits: Optional[Dict[str, float]] = None) -> Dict[str, str]:
         """Adds one scene's objects; returns {synthetic roadblock id: map fid (str)}; the scene's lane connectors
-        (never merged) are in ``self.last_connectors``: {synthetic lane-connector token: map fid (int)}."""
+        (never merged) are in ``self.last_connectors``: {synthetic lane-connector token: map fid (int)}.
+        ``speed_limits`` ({lane / lane-connector token: m/s}, the scene's lane graph; a merged lane takes its first
+        piece's): the map's ``speed_limit_mps``; without it lanes get 15 and connectors 10 m/s (as before)."""
         import shapely
 
         objs = [(o.token, o.layer, place.xy(np.asarray(o.exterior, float)), o.roadblock_id) for o in world.map_objects]
@@ -128,6 +130,8 @@ class MapBuilder:
                 if "_rbo" in rb:  # build_road's opposite lanes: bands along the path, driven against it
                     right, left = left[::-1], right[::-1]
                 edges.append(dict(token=t, layer=l, block=rb, right=right, left=left, polys=[shapely.Polygon(x)]))
+                if speed_limits is not None and t in speed_limits:
+                    edges[-1]["speed_limit"] = float(speed_limits[t])
             elif "ROADBLOCK" not in l:
                 self.areas.append(dict(layer=l, poly=shapely.Polygon(x), fid=self.fid()))
         # merge lane -> lane links across roadblock pieces (consecutive pieces of one road)
@@ -237,7 +241,7 @@ class MapBuilder:
                     lane_fid=e["fid"],
                     lane_group_fid=e["block_fid"],
                     lane_index=e["index"],
-                    speed_limit_mps=15.0,
+                    speed_limit_mps=e.get("speed_limit", 15.0),
                     left_boundary_fid=lb,
                     right_boundary_fid=rb,
                     creator_id=0,
@@ -260,7 +264,7 @@ class MapBuilder:
                     lane_group_connector_fid=e["block_fid"],
                     exit_lane_fid=src[0],  # nuPlan: the lane this connector leaves (incoming edge)
                     entry_lane_fid=dst[0],  # the lane it enters (outgoing edge)
-                    speed_limit_mps=10.0,
+                    speed_limit_mps=e.get("speed_limit", 10.0),
                     traffic_light_stop_line_fids="",
                     geometry=poly,
                 )
