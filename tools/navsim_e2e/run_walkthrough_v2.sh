@@ -55,7 +55,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*\|two-stage: .*\|Final extended pdm score of valid results: [0-9.]*\|wrote [0-9]* synthetic scenes [^;]*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*\|two-stage: .*\|Final extended pdm score of valid results: [0-9.]*\|wrote [0-9]* synthetic scenes [^;]*\|wrote [0-9]* original and [0-9]* synthetic scenes [^;]*\|generated [0-9]* scenes into [^ ]*\|compare two-stage: .*\|max |diff| per metric: .*\|^extended_pdm_score_[a-z_]*:\{0,1\} .*\|swap [a-z ]*: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
@@ -211,6 +211,56 @@ ls "$NAVSIM_EXP_ROOT"/metric_cache_two_stage/*/unknown | grep -v ":" | grep . | 
 ls "$NAVSIM_EXP_ROOT"/metric_cache_two_stage/*/unknown | grep -v ":" | grep . | awk 'length($0) == 17' | sort > "$NAVSIM_EXP_ROOT/two_stage_tokens_two.txt"
 step 8_submit_check_two_stage "drivedpo submit --check $(newest "$NAVSIM_EXP_ROOT/drivedpo_submission_two_stage/*/submission.pkl") \
     --split-tokens \$NAVSIM_EXP_ROOT/two_stage_tokens_one.txt --stage-two-tokens \$NAVSIM_EXP_ROOT/two_stage_tokens_two.txt"
+
+# step 9 (two-stage on REALISTIC second-stage frames): a two-stage suite of our generator (`scenes generate
+# --two-stage K`: previous frame at -0.5 s, K perturbed pairs at +4.0 / +3.5 s, sensors from the perturbed ego) made
+# NAVSIM's data (make_two_stage_suite_v2.py: logs, synthetic scene pickles, GPKG map, split e2e_suite_two_stage) in its
+# own OPENSCENE_DATA_ROOT ($E2E_ROOT/data_suite, maps there); NAVSIM's metric caching and two-stage run_pdm_score.py
+# with its constant_velocity_agent against `drivedpo evaluate --agent constant_velocity --two-stage` on the same
+# files (compare_two_stage_v2.py), then the same with NAVSIM's PDM-Closed references and centerlines swapped into
+# the scene files (swap_reference_v2.py: exact); with SUITE_AGENT=1 also the DriveDPO agent, a two-stage submission
+# and `submit --check`
+SUITE="$E2E_ROOT/suite"
+SUITE_ENV='OPENSCENE_DATA_ROOT=$E2E_ROOT/data_suite NUPLAN_MAPS_ROOT=$E2E_ROOT/data_suite/maps'
+SUITE_N="${SUITE_N:-5}"
+SUITE_K="${SUITE_K:-2}"
+step 9_suite_generate "rm -rf $SUITE && drivedpo scenes generate --out $SUITE --n $SUITE_N --seed 0 --two-stage $SUITE_K --quiet"
+step 9_suite_data "$SUITE_ENV python $HERE/make_two_stage_suite_v2.py --suite $SUITE --data \$E2E_ROOT/data_suite \
+    --navsim-root \$NAVSIM_DEVKIT_ROOT"
+step 9_metric_cache_suite "$SUITE_ENV python \$NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_metric_caching.py \
+    train_test_split=e2e_suite_two_stage metric_cache_path=\$NAVSIM_EXP_ROOT/metric_cache_suite"
+step 9_pdm_score_suite_cv "$SUITE_ENV python \$NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py \
+    agent=constant_velocity_agent experiment_name=cv_suite_two_stage train_test_split=e2e_suite_two_stage \
+    metric_cache_path=\$NAVSIM_EXP_ROOT/metric_cache_suite"
+step 9_csv_suite_cv "csv_two_stage $(newest "$NAVSIM_EXP_ROOT/cv_suite_two_stage/*/*.csv")"
+step 9_evaluate_suite_cv "drivedpo evaluate --agent constant_velocity --scenes $SUITE --two-stage $SUITE/two_stage_mapping.yaml \
+    --out \$NAVSIM_EXP_ROOT/drivedpo_evaluate_suite_cv --quiet --force"
+# EP / scores: our PDM-Closed references and 1 m centerlines against NAVSIM's plans on the GPKG (docs/navsim_v2.md)
+step 9_compare_suite_cv "python $HERE/compare_two_stage_v2.py --navsim $(newest "$NAVSIM_EXP_ROOT/cv_suite_two_stage/*/*.csv") \
+    --ours \$NAVSIM_EXP_ROOT/drivedpo_evaluate_suite_cv/pdm_scores.csv --token-map \$E2E_ROOT/data_suite/token_map.json \
+    --tol 1e-3 --tol-ep 1e-2"
+step 9_swap_reference "$SUITE_ENV python $HERE/swap_reference_v2.py --suite $SUITE --metric-cache \$NAVSIM_EXP_ROOT/metric_cache_suite \
+    --out \$E2E_ROOT/suite_navref --centerline"
+step 9_evaluate_suite_cv_navref "drivedpo evaluate --agent constant_velocity --scenes \$E2E_ROOT/suite_navref \
+    --two-stage \$E2E_ROOT/suite_navref/two_stage_mapping.yaml --out \$NAVSIM_EXP_ROOT/drivedpo_evaluate_suite_cv_navref --quiet --force"
+step 9_compare_suite_cv_navref "python $HERE/compare_two_stage_v2.py --navsim $(newest "$NAVSIM_EXP_ROOT/cv_suite_two_stage/*/*.csv") \
+    --ours \$NAVSIM_EXP_ROOT/drivedpo_evaluate_suite_cv_navref/pdm_scores.csv --token-map \$E2E_ROOT/data_suite/token_map.json \
+    --tol 1e-9"
+# the DriveDPO agent on the suite (about 3.5 min more on the shared 2-core machine): SUITE_AGENT=1
+if [ "${SUITE_AGENT:-0}" = 1 ]; then
+step 9_pdm_score_suite_drivedpo "$SUITE_ENV"' python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=drivedpo_agent \
+    experiment_name=drivedpo_eval_suite_two_stage train_test_split=e2e_suite_two_stage \
+    agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy metric_cache_path=$NAVSIM_EXP_ROOT/metric_cache_suite \
+    "agent.checkpoint_path='"'$CK2'"'"'
+step 9_csv_suite_drivedpo "csv_two_stage $(newest "$NAVSIM_EXP_ROOT/drivedpo_eval_suite_two_stage/*/*.csv")"
+step 9_submission_suite "$SUITE_ENV"' python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_submission_pickle.py agent=drivedpo_agent \
+    experiment_name=drivedpo_submission_suite_two_stage train_test_split=e2e_suite_two_stage \
+    agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
+    team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
+    "agent.checkpoint_path='"'$CK2'"'"'
+step 9_submit_check_suite "drivedpo submit --check $(newest "$NAVSIM_EXP_ROOT/drivedpo_submission_suite_two_stage/*/submission.pkl") \
+    --two-stage $SUITE/two_stage_mapping.yaml --scenes $SUITE"
+fi
 
 {
     echo
