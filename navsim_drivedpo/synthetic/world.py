@@ -74,10 +74,12 @@ class Actor:
         return Actor(token, type_, tuple(size), np.tile(np.asarray(pose, float), (n, 1)), np.ones(n, bool))
 
 
-#: speed limit of a synthetic lane in its lane graph [m/s]: 35 mph, a US urban arterial's (nuPlan's maps carry one per
-#: lane; NAVSIM's IDM agents drive towards it). Above every synthetic vehicle's speed (<= 15 m/s), so reactive IDM
-#: traffic keeps the logged speeds instead of slowing to the IDM default of 10 m/s a lane without a limit gets.
-DEFAULT_SPEED_LIMIT_MPS = 35 * 0.44704
+#: speed limit of a synthetic lane in its lane graph [m/s] (nuPlan's maps carry one per lane; NAVSIM's IDM agents
+#: drive towards it, 10 m/s where a lane has none, which slowed down faster logged traffic). 15 m/s is PDM-Closed's
+#: fallback target velocity (planning/pdm_closed.py), which plans the scene's stored reference without a map limit:
+#: one limit for the reference and the reactive agents, and a NAVSIM map built from the lane graph makes NAVSIM's
+#: PDM-Closed plan with the same. No synthetic vehicle is faster (<= 15 m/s).
+DEFAULT_SPEED_LIMIT_MPS = 15.0
 
 
 @dataclass

@@ -26,7 +26,7 @@ def test_every_lane_has_a_baseline_inside_its_polygon(family):
         assert np.all(np.linalg.norm(np.diff(base, axis=0), axis=1) <= 1.0 + 1e-9), tok  # ~1 m spacing
         inside = shapely.contains_xy(shapely.buffer(shapely.Polygon(poly), 1e-6), base[:, 0], base[:, 1])
         assert inside.all(), tok
-    assert np.all(g.speed_limits == DEFAULT_SPEED_LIMIT_MPS)  # 35 mph: above every synthetic vehicle's speed
+    assert np.all(g.speed_limits == DEFAULT_SPEED_LIMIT_MPS)  # PDM-Closed's fallback 15 m/s
     if family == "intersection":
         assert len(g.intersections) == 1 and {"lc_ego_straight", "lc_cross"} <= set(g.tokens)
 
