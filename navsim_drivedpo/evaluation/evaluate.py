@@ -302,25 +302,39 @@ def evaluate_agent(
         agent.initialize()
     df, failures = evaluate_records(agent, entries, progress=progress, metric_set=metric_set)
     seconds = time.perf_counter() - t0
+    text = format_summary(
+        df, failures, title=f"{_agent_name(agent)} on {len(entries)} scenes" + (f" (split {split})" if split else "")
+    )
+    write_run_files(out_dir, df, failures, text, agent, seconds, csv_name, verbose)
+    df.attrs.update(metric_set=table_spec(metric_set).metric_set)
+    return df
+
+
+def write_run_files(
+    out_dir: str,
+    df: pd.DataFrame,
+    failures: Sequence[Failure],
+    summary: str,
+    agent: Any,
+    seconds: float,
+    csv_name: str = CSV_NAME,
+    verbose: bool = True,
+) -> str:
+    """An evaluation run's files in ``out_dir``, each written atomically: the CSV (``DataFrame.to_csv``, NAVSIM's
+    index column), ``failures.json`` and ``summary.txt`` (``summary`` + the CSV path and time, also printed when
+    ``verbose``); ``df.attrs`` gets failures, csv_path, agent, seconds. Returns the CSV path."""
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, csv_name)
     atomic_write_text(csv_path, df.to_csv())
     atomic_write_text(os.path.join(out_dir, FAILURES_NAME), json.dumps([asdict(f) for f in failures], indent=1))
-    text = format_summary(
-        df, failures, title=f"{_agent_name(agent)} on {len(entries)} scenes" + (f" (split {split})" if split else "")
-    )
-    text += f"\nscores: {csv_path}  ({seconds:.1f} s)\n"
+    text = summary + f"\nscores: {csv_path}  ({seconds:.1f} s)\n"
     atomic_write_text(os.path.join(out_dir, SUMMARY_NAME), text)
     if verbose:
         print(text, end="")
     df.attrs.update(
-        failures=[asdict(f) for f in failures],
-        csv_path=csv_path,
-        agent=_agent_name(agent),
-        seconds=seconds,
-        metric_set=table_spec(metric_set).metric_set,
+        failures=[asdict(f) for f in failures], csv_path=csv_path, agent=_agent_name(agent), seconds=seconds
     )
-    return df
+    return csv_path
 
 
 def csv_metric_set(df: pd.DataFrame) -> str:

@@ -28,19 +28,15 @@ Mapping tokens without a scene file are an error before anything runs.
 
 from __future__ import annotations
 
-import json
-import os
 import time
 import traceback
-from dataclasses import asdict
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import pandas as pd
 
 from ..scoring.metric_sets import V2 as _V2
-from .common import atomic_write_text
-from .evaluate import CSV_NAME, FAILURES_NAME, SUMMARY_NAME, Failure, _agent_name, call_agent, trajectory_array
+from .evaluate import SHORT_NAMES_V2, Failure, _agent_name, call_agent, trajectory_array, write_run_files
 from .two_stage import METRIC_COLUMNS, SUMMARY_TOKENS, compute_final_scores, create_scene_aggregators, stage_table
 from .two_stage_mapping import Mapping, resolve_frames, stage_of_tokens
 
@@ -216,44 +212,19 @@ def evaluate_two_stage(
     family = dict(zip(rows["token"], rows["family"]))
     table["family"] = [family.get(t, "") for t in table["token"]]
     seconds = time.perf_counter() - t0
-    os.makedirs(out_dir, exist_ok=True)
-    csv_path = os.path.join(out_dir, CSV_NAME)
-    atomic_write_text(csv_path, table.to_csv())
-    atomic_write_text(os.path.join(out_dir, FAILURES_NAME), json.dumps([asdict(f) for f in failures], indent=1))
     n1 = sum(1 for s in stage.values() if s == "original")
     title = (
         f"{_agent_name(agent)}: two-stage EPDMS, {len(mapping)} pairs, {n1} stage-one + {len(stage) - n1} stage-two "
         f"frames, {traffic} traffic" + (f" (split {split})" if split else "")
     )
     text = format_two_stage_summary(table, failures, valid, reason, title)
-    text += f"\nscores: {csv_path}  ({seconds:.1f} s)\n"
-    atomic_write_text(os.path.join(out_dir, SUMMARY_NAME), text)
-    if verbose:
-        print(text, end="")
-    table.attrs.update(
-        failures=[asdict(f) for f in failures],
-        csv_path=csv_path,
-        agent=_agent_name(agent),
-        seconds=seconds,
-        pseudo_closed_loop_valid=valid,
-        fallback_reason=reason,
-        traffic=traffic,
-        metric_set="v2",
-    )
+    write_run_files(out_dir, table, failures, text, agent, seconds, verbose=verbose)
+    table.attrs.update(pseudo_closed_loop_valid=valid, fallback_reason=reason, traffic=traffic, metric_set="v2")
     return table
 
 
-_SHORT = {
-    "no_at_fault_collisions": "NC",
-    "drivable_area_compliance": "DAC",
-    "driving_direction_compliance": "DDC",
-    "traffic_light_compliance": "TLC",
-    "ego_progress": "EP",
-    "time_to_collision_within_bound": "TTC",
-    "lane_keeping": "LK",
-    "history_comfort": "HC",
-    "two_frame_extended_comfort": "EC",
-}
+#: the summary's columns: NAVSIM v2's metric columns (METRIC_COLUMNS) and EC, with the one-stage table's short names
+_SHORT = {c: SHORT_NAMES_V2[c] for c in METRIC_COLUMNS + ("two_frame_extended_comfort",)}
 
 
 def format_two_stage_summary(
