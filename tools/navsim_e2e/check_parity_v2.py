@@ -37,30 +37,12 @@ METRICS = tuple((m, V2.navsim_names[m]) for m in V2.names) + (("epdms", "score")
 
 
 def scorer_parts():
-    """(proposal sampling, simulator, scorer, traffic policy) as run_pdm_score_one_stage.py's default config."""
-    from navsim.planning.simulation.planner.pdm_planner.scoring.pdm_scorer import PDMScorer, PDMScorerConfig
-    from navsim.planning.simulation.planner.pdm_planner.simulation.pdm_simulator import PDMSimulator
-    from navsim.traffic_agents_policies.log_replay_traffic_agents import LogReplayTrafficAgents
-    from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
+    """(proposal sampling, simulator, scorer, traffic policy) as run_pdm_score_one_stage.py's default config: the
+    one construction of the v2 parity tools (tools/navsim_parity/v2/make_v2_fixtures.build_objects), human filter on."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "navsim_parity", "v2"))
+    import make_v2_fixtures
 
-    proposal = TrajectorySampling(num_poses=40, interval_length=0.1)
-    config = PDMScorerConfig(
-        progress_weight=5.0,
-        ttc_weight=5.0,
-        lane_keeping_weight=2.0,
-        history_comfort_weight=2.0,
-        two_frame_extended_comfort_weight=2.0,
-        driving_direction_horizon=1.0,
-        driving_direction_compliance_threshold=2.0,
-        driving_direction_violation_threshold=6.0,
-        stopped_speed_threshold=5e-03,
-        future_collision_horizon_window=1.0,
-        progress_distance_threshold=5.0,
-        lane_keeping_deviation_limit=0.5,
-        lane_keeping_horizon_window=2.0,
-        human_penalty_filter=True,
-    )
-    return proposal, PDMSimulator(proposal), PDMScorer(proposal, config), LogReplayTrafficAgents(proposal)
+    return make_v2_fixtures.build_objects(True)
 
 
 def main(argv: Sequence[str] = None) -> int:
