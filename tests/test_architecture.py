@@ -1,5 +1,7 @@
-"""The package is a one-way stack of layers (docs/architecture.md): a package may import only packages of a
-lower layer. Every import counts, also the ones inside functions (lazy imports) and under TYPE_CHECKING.
+"""The package is a one-way stack of layers (docs/architecture.md): each package may import only the packages
+that ``ALLOWED`` declares for it, and the declared graph has no cycle. Every import counts: module-level, inside
+functions (lazy imports), under TYPE_CHECKING, and imports written as strings (``importlib.import_module(
+"navsim_drivedpo.x")``, ``__import__``, the ``_target_`` and allow-list strings that name a module).
 
 The check reads the source with ``ast`` (nothing is imported), so it also catches imports on paths the other
 tests never run.
@@ -9,47 +11,72 @@ from __future__ import annotations
 
 import ast
 import pathlib
-from typing import Dict, List, Set, Tuple
+import re
+from typing import Dict, FrozenSet, List, Set, Tuple
 
 import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parent.parent / "navsim_drivedpo"
 
-#: bottom (0) to top. Packages on one layer may not import each other.
-LAYERS: Dict[str, int] = {
-    "common": 0,
-    "scenes": 1,
-    "anchors": 2,
-    "simulation": 3,
-    "scoring": 4,
-    "planning": 5,
-    "synthetic": 6,
-    "integrations": 6,
-    "caches": 7,
-    "model": 8,
-    "losses": 8,
-    "agent": 9,
-    "training": 10,
-    "evaluation": 10,
-    "viz": 11,
-    "experiments": 12,
-    "bench": 13,
-    "cli": 14,
+_ = frozenset
+#: package -> the packages it may import (the source of truth; docs/architecture.md mirrors it). Bottom to top.
+ALLOWED: Dict[str, FrozenSet[str]] = {
+    "common": _(),
+    "scenes": _({"common"}),
+    "anchors": _({"common", "scenes"}),
+    "simulation": _({"common", "scenes"}),
+    "scoring": _({"common", "scenes", "simulation"}),
+    "planning": _({"common", "scenes", "simulation", "scoring"}),
+    "integrations": _({"common", "scenes"}),
+    "synthetic": _({"common", "scenes", "scoring", "planning"}),
+    "caches": _({"common", "scenes", "anchors", "simulation", "scoring", "synthetic", "integrations"}),
+    "model": _({"common"}),
+    "losses": _({"common", "scoring"}),
+    "agent": _({"common", "scenes", "anchors", "scoring", "planning", "caches", "losses", "model"}),
+    "evaluation": _({"common", "scenes", "simulation", "scoring", "agent"}),
+    "training": _({"common", "scenes", "caches", "losses", "model", "agent"}),
+    "viz": _({"common", "scenes", "scoring", "agent", "evaluation"}),
+    "experiments": _(
+        {"common", "scenes", "anchors", "scoring", "synthetic", "caches", "agent", "training", "evaluation", "viz"}
+    ),
+    "bench": _({"common", "scenes", "anchors", "simulation", "scoring", "synthetic", "caches", "model", "agent"}),
+    "cli": _(
+        {
+            "common",
+            "scenes",
+            "anchors",
+            "simulation",
+            "scoring",
+            "synthetic",
+            "integrations",
+            "caches",
+            "agent",
+            "training",
+            "evaluation",
+            "viz",
+            "experiments",
+            "bench",
+        }
+    ),
 }
 
-#: top-level modules (navsim_drivedpo/<name>.py) and the layer they belong to
+#: top-level modules (navsim_drivedpo/<name>.py) and the package they belong to
 TOP_LEVEL_MODULES: Dict[str, str] = {"__init__": "common", "cli": "cli", "cli_commands": "cli"}
+
+#: a string that names a module of the package: "navsim_drivedpo.<package>[.rest]"
+_MODULE_STRING = re.compile(r"^navsim_drivedpo\.([A-Za-z_][A-Za-z0-9_]*)(\.[A-Za-z0-9_.]*)?$")
 
 
 def _owner(rel: pathlib.Path) -> str:
-    """The layer name of a file below the package root: its first folder, or its top-level module."""
+    """The package name of a file below the package root: its first folder, or its top-level module."""
     if len(rel.parts) > 1:
         return rel.parts[0]
     return TOP_LEVEL_MODULES.get(rel.stem, rel.stem)
 
 
 def _imported_packages(path: pathlib.Path) -> List[Tuple[str, int]]:
-    """(first package component below navsim_drivedpo, line) of every import of this package in ``path``."""
+    """(first package component below navsim_drivedpo, line) of every import of this package in ``path``,
+    including string constants that name one of its modules."""
     rel = path.relative_to(PACKAGE)
     here = list(rel.parts[:-1])
     out = []
@@ -72,6 +99,10 @@ def _imported_packages(path: pathlib.Path) -> List[Tuple[str, int]]:
             for a in node.names:
                 if a.name.startswith("navsim_drivedpo."):
                     targets.append(a.name.split(".")[1])
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            m = _MODULE_STRING.match(node.value)
+            if m:
+                targets.append(m.group(1))
         out.extend((t, node.lineno) for t in targets)
     return out
 
@@ -88,57 +119,96 @@ def _edges() -> Dict[str, Set[Tuple[str, str]]]:
     return edges
 
 
-def test_every_package_has_a_layer():
-    names = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
-    names |= {_owner(p.relative_to(PACKAGE)) for p in PACKAGE.glob("*.py")}
-    missing = sorted(names - set(LAYERS))
-    assert not missing, (
-        f"packages without a layer in tests/test_architecture.py LAYERS (and docs/architecture.md): {missing}"
-    )
-
-
-def test_imports_go_down_the_stack_only():
-    bad = []
-    for src, targets in sorted(_edges().items()):
-        for dst, where in sorted(targets):
-            if dst not in LAYERS:
-                continue  # a module that does not exist is caught by the other tests
-            if LAYERS[dst] >= LAYERS[src]:
-                bad.append(f"{where}: {src} (layer {LAYERS[src]}) imports {dst} (layer {LAYERS[dst]})")
-    assert not bad, "imports against the layer order:\n" + "\n".join(bad)
-
-
-def test_no_import_cycle_between_packages():
-    graph = {src: {d for d, _ in t} for src, t in _edges().items()}
+def _cycle(graph: Dict[str, Set[str]]) -> List[str]:
+    """One cycle of ``graph`` as a list of nodes (first == last), or [] when it has none."""
     state: Dict[str, int] = {}
     stack: List[str] = []
 
-    def visit(n: str) -> None:
+    def visit(n: str) -> List[str]:
         state[n] = 1
         stack.append(n)
         for m in sorted(graph.get(n, ())):
             if state.get(m) == 1:
-                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(m) :] + [m]))
+                return stack[stack.index(m) :] + [m]
             if m not in state:
-                visit(m)
+                found = visit(m)
+                if found:
+                    return found
         stack.pop()
         state[n] = 2
+        return []
 
     for n in sorted(graph):
         if n not in state:
-            visit(n)
+            found = visit(n)
+            if found:
+                return found
+    return []
+
+
+def test_every_package_is_declared():
+    names = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    names |= {_owner(p.relative_to(PACKAGE)) for p in PACKAGE.glob("*.py")}
+    missing = sorted(names - set(ALLOWED))
+    assert not missing, f"packages without an entry in tests/test_architecture.py ALLOWED: {missing}"
+    unknown = sorted({d for deps in ALLOWED.values() for d in deps} - set(ALLOWED))
+    assert not unknown, f"ALLOWED names packages that do not exist: {unknown}"
+
+
+def test_declared_graph_is_one_way():
+    """The declaration itself is a stack: no package may (transitively) be allowed to import itself."""
+    cycle = _cycle({k: set(v) for k, v in ALLOWED.items()})
+    assert not cycle, "ALLOWED has a cycle: " + " -> ".join(cycle)
+
+
+def test_imports_are_declared():
+    bad = []
+    for src, targets in sorted(_edges().items()):
+        for dst, where in sorted(targets):
+            if dst not in ALLOWED:
+                continue  # a module that does not exist is caught by the other tests
+            if dst not in ALLOWED.get(src, frozenset()):
+                bad.append(f"{where}: {src} imports {dst} (not in ALLOWED[{src!r}])")
+    assert not bad, "imports that ALLOWED does not declare:\n" + "\n".join(bad)
+
+
+def test_no_import_cycle_between_packages():
+    cycle = _cycle({src: {d for d, _ in t} for src, t in _edges().items()})
+    assert not cycle, "import cycle: " + " -> ".join(cycle)
+
+
+def _run_on(tmp_path, files: Dict[str, str]):
+    """Run test_imports_are_declared on a throw-away package tree made of ``files``."""
+    pkg = tmp_path / "navsim_drivedpo"
+    for rel, text in {"__init__.py": "", "common/__init__.py": "", "cli/__init__.py": "", **files}.items():
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / rel).write_text(text)
+    globals()["PACKAGE"], old = pkg, PACKAGE
+    try:
+        test_imports_are_declared()
+    finally:
+        globals()["PACKAGE"] = old
 
 
 def test_checker_sees_lazy_imports(tmp_path):
     """The checker is not blind to an import inside a function (the case a plain import-time check misses)."""
-    pkg = tmp_path / "navsim_drivedpo"
-    (pkg / "common").mkdir(parents=True)
-    (pkg / "__init__.py").write_text("")
-    (pkg / "common" / "__init__.py").write_text("")
-    (pkg / "common" / "x.py").write_text("def f():\n    from ..cli import main\n    return main\n")
-    globals()["PACKAGE"], old = pkg, PACKAGE
-    try:
-        with pytest.raises(AssertionError, match="common .layer 0. imports cli"):
-            test_imports_go_down_the_stack_only()
-    finally:
-        globals()["PACKAGE"] = old
+    with pytest.raises(AssertionError, match="common imports cli"):
+        _run_on(tmp_path, {"common/x.py": "def f():\n    from ..cli import main\n    return main\n"})
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        'import importlib\n\ndef f():\n    return importlib.import_module("navsim_drivedpo.cli.main")\n',
+        'def f():\n    return __import__("navsim_drivedpo.cli", fromlist=["main"])\n',
+        'TARGETS = ("navsim_drivedpo.cli.main.Thing",)\n',
+    ],
+    ids=["import_module", "__import__", "target_string"],
+)
+def test_checker_sees_string_imports(tmp_path, code):
+    with pytest.raises(AssertionError, match="common imports cli"):
+        _run_on(tmp_path, {"common/x.py": code})
+
+
+def test_checker_accepts_a_declared_import(tmp_path):
+    _run_on(tmp_path, {"cli/x.py": "from ..common import y\n", "common/y.py": ""})
