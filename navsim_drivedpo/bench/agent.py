@@ -1,6 +1,6 @@
 """Agent timing figures for ``make bench``: :func:`bench_agent`.
 
-Measures, on this machine's CPU (torch's default thread count):
+Measures, on the CPU it runs on (torch's default thread count):
 
 Times are medians over ``reps`` calls after a warm-up call.
 

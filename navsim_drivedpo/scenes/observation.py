@@ -1,6 +1,6 @@
 """2 Hz annotation frames -> the 10 Hz observation grid, as NAVSIM v1.1 builds its metric-cache observation.
 
-Mirrors the semantics of NAVSIM's ``MetricCacheProcessor._interpolate_gt_observation`` (PDMS_SPEC.md §6):
+Mirrors the semantics of NAVSIM's ``MetricCacheProcessor._interpolate_gt_observation`` (docs/pdms.md §6):
 per track token (first-seen order) the samples (t, x, y, heading, vx, vy) of the frames where it appears are
 interpolated linearly over time (headings unwrapped first, wrapped back with atan2); a token seen in exactly
 one frame is present, static, at all 51 steps; other tokens are present only between their first and last

@@ -286,8 +286,8 @@ def relative_poses(poses: np.ndarray, x0: float, y0: float, c0: float, s0: float
     """The entries of :func:`.trajectory_interpolation.relative_to_absolute`'s matrix product used there, for
     (N, T, 3) ego-frame poses and the origin (x0, y0, cos h0, sin h0): (x, y, m10, m00), each (N, T); the
     heading is ``arctan2(m10, m00)`` (left to numpy). Each entry is a 3-term dot product accumulated with
-    FMAs in index order, which is what numpy's matmul (OpenBLAS) returns on this machine class; elsewhere the
-    two differ by at most an ulp."""
+    FMAs in index order, which is what numpy's matmul returns where OpenBLAS runs FMA kernels (e.g. x86_64 with
+    AVX2/FMA); elsewhere the two differ by at most an ulp."""
     N, T = poses.shape[0], poses.shape[1]
     x = np.empty((N, T))
     y = np.empty((N, T))
