@@ -1,4 +1,4 @@
-"""Import / export the plain-JSON scene interchange format ``pdm-scene/1`` (../shared/SCENE_JSON.md).
+"""Import / export the plain-JSON scene interchange format ``pdm-scene/1`` (docs/scene_json.md).
 
 Import reproduces how NAVSIM v1.1 would see the scene: ego velocity/acceleration stored as float32, tracked
 objects taken at t = 0, 0.5, ..., 5.0 s only and interpolated to 10 Hz like metric caching does, the

@@ -1,6 +1,6 @@
 """Score N candidate trajectories of one scene exactly as NAVSIM v1.1's ``pdm_score`` scores each alone.
 
-Every candidate is paired with the scene's PDM-Closed reference (PDMS_SPEC.md §1, §13): the reference is
+Every candidate is paired with the scene's PDM-Closed reference (docs/pdms.md §1, §13): the reference is
 simulated and scored once; per candidate, EP = adj / max(adj_ref, adj) when that maximum exceeds 5 m,
 with adj = raw progress x NC x DAC. All other metrics are per candidate.
 """
