@@ -418,7 +418,8 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
         raise SceneFormatError(path, "reference", f"needs >= 41 states (4 s at 10 Hz), has {len(ref)}")
     _need(path, arrays, "human_trajectory", "f", (8, 3))
     if "navsim_v2" in m:  # raises SceneFormatError naming the file and the navsim_v2.* field
-        v2_block_from_json(m["navsim_v2"], path or "<scene>", current_time_us=m["ego_time_us"])
+        cur = np.concatenate([arrays["ego_rear_axle"], arrays["ego_velocity"], arrays["ego_acceleration"]])
+        v2_block_from_json(m["navsim_v2"], path or "<scene>", current_time_us=m["ego_time_us"], current_state=cur)
     if header.get("lane_graph") is not None or any(k in arrays for k in LANE_GRAPH_MEMBERS):
         _validate_lane_graph(path, header.get("lane_graph"), arrays)
     s = header.get("scene")
@@ -558,7 +559,13 @@ def _unpack_metric(h: Dict[str, Any], a: Dict[str, np.ndarray]) -> MetricScene:
         map_radius=float(h["map_radius"]),
         family=h["family"],
         extra=dict(h["extra"]),
-        v2=v2_block_from_json(h["navsim_v2"], current_time_us=int(h["ego_time_us"])) if "navsim_v2" in h else None,
+        v2=v2_block_from_json(
+            h["navsim_v2"],
+            current_time_us=int(h["ego_time_us"]),
+            current_state=np.concatenate([a["ego_rear_axle"], a["ego_velocity"], a["ego_acceleration"]]),
+        )
+        if "navsim_v2" in h
+        else None,
     )
 
 

@@ -1,6 +1,7 @@
 """Import / export the plain-JSON scene interchange format ``pdm-scene/1`` (docs/scene_json.md).
 
-Import reproduces how NAVSIM v1.1 would see the scene: ego velocity/acceleration stored as float32, tracked
+Import reproduces how NAVSIM v1.1 would see the scene: ego velocity/acceleration stored as float32 (kept as given
+with ``navsim_v2.ego_status_dtype: "float64"``, scenes/v2_block.py), tracked
 objects taken at t = 0, 0.5, ..., 5.0 s only and interpolated to 10 Hz like metric caching does, the
 drivable-area map restricted to the square of half-side ``map.radius`` around the ego centre in
 PDMDrivableMap order, the route lane ids and the reference trajectory as given.
@@ -202,11 +203,15 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
     )
     vel = _get(path, ego, "velocity", dict, "ego.")
     acc = _get(path, ego, "acceleration", dict, "ego.")
+    # float32 values as NAVSIM's EgoStatus of a log frame; kept as given with navsim_v2.ego_status_dtype "float64"
+    from .v2_block import ego_status_dtype_of
+
+    ego_dt = np.float32 if ego_status_dtype_of(d.get("navsim_v2"), path) == "float32" else np.float64
     v = np.array(
-        [_get(path, vel, k, float, "ego.velocity.", -MAX_SPEED, MAX_SPEED) for k in ("x", "y")], dtype=np.float32
+        [_get(path, vel, k, float, "ego.velocity.", -MAX_SPEED, MAX_SPEED) for k in ("x", "y")], dtype=ego_dt
     ).astype(np.float64)
     a = np.array(
-        [_get(path, acc, k, float, "ego.acceleration.", -MAX_ACCEL, MAX_ACCEL) for k in ("x", "y")], dtype=np.float32
+        [_get(path, acc, k, float, "ego.acceleration.", -MAX_ACCEL, MAX_ACCEL) for k in ("x", "y")], dtype=ego_dt
     ).astype(np.float64)
     for k in ("tire_steering_angle", "angular_velocity", "angular_acceleration", "tire_steering_rate"):
         _get(path, ego, k, float, "ego.", optional=True)
@@ -309,7 +314,7 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
     if "navsim_v2" in d:  # optional NAVSIM v2 block (scenes/v2_block.py); absent in v1.1 files
         from .v2_block import v2_block_from_json
 
-        v2 = v2_block_from_json(d["navsim_v2"], path, int(time_us))
+        v2 = v2_block_from_json(d["navsim_v2"], path, int(time_us), np.concatenate([rear, v, a]))
     return MetricScene(
         token=token,
         log_name=log_name,

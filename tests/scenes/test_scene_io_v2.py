@@ -70,7 +70,8 @@ def test_npz_round_trip_and_old_files(suite, tmp_path):
     "edit, field",
     [
         (lambda b: b["ego_history"]["states"][1].__setitem__(0, 1.5), "navsim_v2.ego_history.states"),
-        (lambda b: b["ego_history"].__setitem__("states", [b["ego_history"]["states"][0]]), "ego_history.states"),
+        # only the current frame (a single past state is a history: the current frame is appended, scenes/v2_block.py)
+        (lambda b: b["ego_history"].__setitem__("states", [b["ego_history"]["states"][-1]]), "ego_history.states"),
         (lambda b: b.__setitem__("scene_type", "weird"), "navsim_v2.scene_type"),
         (lambda b: b["human_trajectory"].__setitem__("poses", [[0.0, 0.0, 0.0]] * 7), "human_trajectory.poses"),
         (lambda b: b.__setitem__("previous_frame", {"time_us": 1, "simulated_states": []}), "previous_frame"),

@@ -67,7 +67,7 @@ def _with(block_update):
     [
         (lambda b: b.update(version=2), "navsim_v2.version"),
         (lambda b: b.update(scene_type="real"), "navsim_v2.scene_type"),
-        (lambda b: b["ego_history"].update(states=b["ego_history"]["states"][:1]), "navsim_v2.ego_history.states"),
+        (lambda b: b["ego_history"].update(states=b["ego_history"]["states"][-1:]), "navsim_v2.ego_history.states"),
         (lambda b: b["ego_history"]["states"].reverse(), "navsim_v2.ego_history.states"),
         (
             lambda b: b["human_trajectory"].update(poses=b["human_trajectory"]["poses"][:7]),
