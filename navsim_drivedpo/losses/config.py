@@ -36,10 +36,10 @@ Defaults and why
     * ``distill_weight = 0.1``: the stage-1 distillation loss kept as a small auxiliary, a
       restoring force that stops DPO from moving probability mass onto anchors that neither
       pair member covers (the known DPO failure of lowering the chosen and rejected likelihood
-      together).  It was 1.0; at full weight it dominates the update: the DPO gradient on the
+      together).  At weight 1.0 it dominates the update: the DPO gradient on the
       logits at margin 0 is only ``β/2 = 0.05`` per pair, while a light model is never at the
       distillation optimum (the stage-1 loss is still falling), so the DPO stage mostly
-      continued distillation.  Measured (docs/training.md, "Why DPO was flat"): the held-out
+      continued distillation.  Measured (docs/reports/2026-12-15-training-dpo-diagnostics.md): the held-out
       log-ratio gap that DPO adds over a β→0 control was 0.47 nats with 1.0 and 0.89 with 0.1.
     * ``reference_refresh_epochs = 1``: π_ref := π_θ every epoch (the paper's iterative DPO).
       The loss functions never refresh anything themselves; the trainer reads this field.

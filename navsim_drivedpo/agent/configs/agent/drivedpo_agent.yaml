@@ -42,7 +42,7 @@ safety_dpo:                   # SafetyDPOConfig (its distillation = the block ab
   tau: 0.3
   beta: 0.1
   kl_weight: 0.01
-  distill_weight: 0.1          # auxiliary distillation weight; 1.0 swamps the DPO gradient (docs/training.md, "Why DPO was flat")
+  distill_weight: 0.1          # auxiliary distillation weight; 1.0 swamps the DPO gradient (docs/training.md, "The Safety DPO defaults")
   reference_refresh_epochs: 1
 
 score_learning:               # ScoreLearningConfig (loss=score)

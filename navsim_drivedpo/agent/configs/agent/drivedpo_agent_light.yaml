@@ -43,7 +43,7 @@ safety_dpo:                   # SafetyDPOConfig (its distillation = the block ab
   tau: 0.3
   beta: 0.1
   kl_weight: 0.01
-  distill_weight: 0.1          # was 1.0: at full weight the auxiliary swamps the DPO gradient (docs/training.md)
+  distill_weight: 0.1          # at 1.0 the auxiliary swamps the DPO gradient (docs/training.md)
   reference_refresh_epochs: 1
 
 score_learning:               # ScoreLearningConfig (loss=score)
