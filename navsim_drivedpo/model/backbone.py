@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .attention import multihead_attention
 from .config import DriveDPOModelConfig
 from .resnet import ResNet, build_resnet, load_resnet_weights, resnet_output_size
 
@@ -49,7 +50,9 @@ _IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class GPTBlock(nn.Module):
-    """Pre-LayerNorm transformer block: x + Attn(LN(x)); x + MLP(LN(x)).  (B, n, C) -> (B, n, C)."""
+    """Pre-LayerNorm transformer block: x + Attn(LN(x)); x + MLP(LN(x)).  (B, n, C) -> (B, n, C).
+
+    The self-attention goes through :func:`~.attention.multihead_attention` (safe under CPU autocast)."""
 
     def __init__(self, dim: int, heads: int, expansion: int, dropout: float):
         super().__init__()
@@ -63,7 +66,7 @@ class GPTBlock(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         h = self.ln1(x)
-        x = x + self.drop(self.attn(h, h, h, need_weights=False)[0])
+        x = x + self.drop(multihead_attention(self.attn, h, h, h)[0])
         return x + self.mlp(self.ln2(x))
 
 

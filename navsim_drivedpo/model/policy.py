@@ -33,6 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from .anchor_tokenizer import AnchorTokenizer, as_vocabulary_tensor, make_synthetic_vocabulary
+from .attention import cpu_autocast_enabled, multihead_attention
 from .backbone import TransfuserStyleBackbone
 from .config import DriveDPOModelConfig
 
@@ -48,7 +49,9 @@ class AnchorDecoderLayer(nn.TransformerDecoderLayer):
         x = norm2(x + dropout2(CrossAttn(x, memory)))
         x = norm3(x + dropout3(FFN(x)))
 
-    With ``self_attention=True`` it is exactly the parent layer.  Shapes: tgt (B, N, d),
+    With ``self_attention=True`` it is exactly the parent layer, except under CPU autocast, where the same
+    computation runs with :func:`~.attention.multihead_attention` (the parent's self-attention would take
+    torch 2.0.1's native fast path at inference, which fails there).  Shapes: tgt (B, N, d),
     memory (B, S, d) -> (B, N, d).
     """
 
@@ -71,7 +74,7 @@ class AnchorDecoderLayer(nn.TransformerDecoderLayer):
         tgt_is_causal: bool = False,
         memory_is_causal: bool = False,
     ) -> Tensor:
-        if self.use_self_attention:
+        if self.use_self_attention and not (tgt.device.type == "cpu" and cpu_autocast_enabled()):
             return super().forward(
                 tgt,
                 memory,
@@ -82,14 +85,22 @@ class AnchorDecoderLayer(nn.TransformerDecoderLayer):
                 tgt_is_causal,
                 memory_is_causal,
             )
+        x = tgt
         if self.norm_first:
-            x = tgt + self.dropout2(self._cross(self.norm2(tgt), memory, memory_mask, memory_key_padding_mask))
+            if self.use_self_attention:
+                x = x + self.dropout1(self._self(self.norm1(x), tgt_mask, tgt_key_padding_mask))
+            x = x + self.dropout2(self._cross(self.norm2(x), memory, memory_mask, memory_key_padding_mask))
             return x + self.dropout3(self._ffn(self.norm3(x)))
-        x = self.norm2(tgt + self.dropout2(self._cross(tgt, memory, memory_mask, memory_key_padding_mask)))
+        if self.use_self_attention:
+            x = self.norm1(x + self.dropout1(self._self(x, tgt_mask, tgt_key_padding_mask)))
+        x = self.norm2(x + self.dropout2(self._cross(x, memory, memory_mask, memory_key_padding_mask)))
         return self.norm3(x + self.dropout3(self._ffn(x)))
 
+    def _self(self, x: Tensor, mask: Optional[Tensor], kpm: Optional[Tensor]) -> Tensor:
+        return multihead_attention(self.self_attn, x, x, x, attn_mask=mask, key_padding_mask=kpm)[0]
+
     def _cross(self, x: Tensor, mem: Tensor, mask: Optional[Tensor], kpm: Optional[Tensor]) -> Tensor:
-        return self.multihead_attn(x, mem, mem, attn_mask=mask, key_padding_mask=kpm, need_weights=False)[0]
+        return multihead_attention(self.multihead_attn, x, mem, mem, attn_mask=mask, key_padding_mask=kpm)[0]
 
     def _ffn(self, x: Tensor) -> Tensor:
         return self.linear2(self.dropout(self.activation(self.linear1(x))))
