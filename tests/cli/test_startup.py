@@ -51,6 +51,26 @@ def test_score_imports_no_torch(tmp_path):
     assert (tmp_path / "r.npz").exists()
 
 
+def test_score_v2_imports_no_torch(tmp_path):
+    """``score --metric-set v2``, log replay and reactive (a reactive fixture scene with its lane graph)."""
+    fix = os.path.join(ROOT, "tests", "fixtures")
+    scene = os.path.join(fix, "navsim_v2", "scenes", "v2_red_light_stopline.json")
+    lanes = os.path.join(fix, "navsim_v2_reactive", "scenes", "straight_3lane_lead.json")
+    c, r1, r2 = (str(tmp_path / n) for n in ("c.npy", "r1.npz", "r2.npz"))
+    code = (
+        "import numpy as np\n"
+        f"np.save({c!r}, np.zeros((4, 8, 3)))\n"
+        "from navsim_drivedpo.cli import main\n"
+        f"assert main(['score', '--scene', {scene!r}, '--candidates', {c!r}, '--interval', '0.5', '--out', {r1!r},"
+        " '--metric-set', 'v2']) == 0\n"
+        f"assert main(['score', '--scene', {lanes!r}, '--candidates', {c!r}, '--interval', '0.5', '--out', {r2!r},"
+        " '--metric-set', 'v2', '--traffic', 'reactive']) == 0\n"
+    )
+    mods = _loaded(code)
+    assert "torch" not in mods and "pandas" not in mods and "matplotlib" not in mods
+    assert (tmp_path / "r1.npz").exists() and (tmp_path / "r2.npz").exists()
+
+
 def test_package_inits_stay_lazy_and_complete():
     """Importing the light module of a package loads no torch; every public name still resolves."""
     # our own imports: with NAVSIM importable, common.dataclasses loads NAVSIM's, whose import chain (nuPlan) has torch
