@@ -59,3 +59,23 @@ def vocab_8192_path():
             "$DRIVEDPO_SHARED_DATA)"
         )
     return p
+
+
+@pytest.fixture(scope="session")
+def synthetic_suite(tmp_path_factory):
+    """``synthetic_suite(n, seed, **kwargs) -> folder``: the suite of ``generate_suite(folder, n, seed, **kwargs)``,
+    generated once per test session for each distinct set of arguments and shared by every test that asks for the
+    same one. The folder is shared: a test that writes into a suite copies it first (``shutil.copytree``)."""
+    made = {}
+
+    def get(n: int, seed: int, **kwargs) -> str:
+        key = (n, seed, tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in kwargs.items())))
+        if key not in made:
+            from navsim_drivedpo.synthetic.generator import generate_suite
+
+            folder = str(tmp_path_factory.mktemp(f"suite_n{n}_seed{seed}"))
+            generate_suite(folder, n, seed=seed, progress=False, **kwargs)
+            made[key] = folder
+        return made[key]
+
+    return get

@@ -14,7 +14,6 @@ from navsim_drivedpo.anchors import (
 )
 from navsim_drivedpo.cli.anchors import register
 from navsim_drivedpo.scenes.io import list_scene_files, load_scene
-from navsim_drivedpo.synthetic.generator import generate_suite
 
 
 def _run(argv):
@@ -26,10 +25,8 @@ def _run(argv):
 
 
 @pytest.fixture(scope="module")
-def suite(tmp_path_factory):
-    d = tmp_path_factory.mktemp("anchor_suite")
-    generate_suite(str(d), 8, seed=3, progress=False)
-    return str(d)
+def suite(synthetic_suite):
+    return synthetic_suite(8, seed=3)
 
 
 def test_build_writes_vocabulary_and_sidecar_deterministically(suite, tmp_path, capsys):

@@ -7,14 +7,12 @@ from cachehelpers import FAKE, make_anchors
 
 
 @pytest.fixture(scope="session")
-def cache_env(tmp_path_factory):
+def cache_env(tmp_path_factory, synthetic_suite):
     """Shared inputs: 10 synthetic scenes, a (48, 40, 3) and a (48, 8, 3) vocabulary, a reference cache."""
     from navsim_drivedpo.caches import build_cache
-    from navsim_drivedpo.synthetic.generator import generate_suite
 
     root = tmp_path_factory.mktemp("cache_env")
-    scenes = str(root / "scenes")
-    generate_suite(scenes, 10, seed=3, progress=False)
+    scenes = synthetic_suite(10, seed=3)
     a40 = str(root / "anchors40.npy")
     np.save(a40, make_anchors(48, 40))
     a8 = str(root / "anchors8.npy")

@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 
 import pytest
 
@@ -7,13 +8,13 @@ SPLITS = ("train", "train", "val", "val", "val", "train")
 
 
 @pytest.fixture(scope="session")
-def eval_suite(tmp_path_factory):
+def eval_suite(tmp_path_factory, synthetic_suite):
     """Six synthetic scenes (one per family). The manifest's split fields are set here (3 'val' scenes),
     independently of the generator's split rule; select_scenes reads splits from the manifest."""
-    from navsim_drivedpo.synthetic.generator import generate_suite
-
-    d = str(tmp_path_factory.mktemp("eval_suite"))
-    entries = generate_suite(d, 6, seed=0, progress=False)
+    d = str(tmp_path_factory.mktemp("eval_suite") / "suite")
+    shutil.copytree(synthetic_suite(6, seed=0), d)  # the manifest is rewritten below
+    with open(os.path.join(d, "manifest.json")) as fh:
+        entries = json.load(fh)["scenes"]
     mpath = os.path.join(d, "manifest.json")
     with open(mpath) as fh:
         manifest = json.load(fh)

@@ -9,7 +9,6 @@ import torch
 
 from navsim_drivedpo.anchors.vocabulary import shipped_vocabulary_path
 from navsim_drivedpo.caches import build_cache
-from navsim_drivedpo.synthetic.generator import generate_suite
 from navsim_drivedpo.training.trainer import StageConfig, TrainConfig, build_dataset, train, train_stage
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
@@ -17,10 +16,9 @@ AGENT_YAML = os.path.join(ROOT, "agent_configs", "drivedpo_agent_light.yaml")
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, synthetic_suite):
     d = tmp_path_factory.mktemp("train")
-    scenes = str(d / "scenes")
-    generate_suite(scenes, 14, seed=3, progress=False)
+    scenes = synthetic_suite(14, seed=3)
     vocab = np.load(shipped_vocabulary_path())[::4]  # 64 anchors
     anchors = str(d / "anchors.npy")
     np.save(anchors, vocab)

@@ -1,4 +1,5 @@
 import json
+import pathlib
 import sys
 
 import numpy as np
@@ -8,11 +9,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
-def viz_suite(tmp_path_factory):
-    from navsim_drivedpo.synthetic.generator import generate_suite
-
-    d = tmp_path_factory.mktemp("viz_suite")
-    entries = generate_suite(str(d), 2, seed=1, progress=False)
+def viz_suite(synthetic_suite):
+    d = pathlib.Path(synthetic_suite(2, seed=1))
+    entries = json.loads((d / "manifest.json").read_text())["scenes"]
     return d, [str(d / e["file"]) for e in entries]
 
 
@@ -116,14 +115,11 @@ def test_missing_matplotlib_message(monkeypatch):
         require_matplotlib()
 
 
-def test_plot_family_sensors(tmp_path):
+def test_plot_family_sensors(synthetic_suite, tmp_path):
     pytest.importorskip("matplotlib")
-    from navsim_drivedpo.synthetic.generator import generate_suite
     from navsim_drivedpo.viz.scene import plot_family_sensors
 
-    d = tmp_path / "suite"
-    generate_suite(str(d), 6, seed=0, progress=False)
-    out = plot_family_sensors(str(d), str(tmp_path / "figs"))
+    out = plot_family_sensors(synthetic_suite(6, seed=0), str(tmp_path / "figs"))
     assert len(out) == 6
     for path in out.values():
         with open(path, "rb") as fh:
