@@ -1,7 +1,9 @@
 """NAVSIM import fallback: only "NAVSIM / nuPlan not installed" falls back to the stand-ins silently; a broken
 install is reported (NavsimImportError naming the module and DRIVEDPO_NO_NAVSIM=1).
 
-Each case imports the package in a fresh interpreter with a fake ``navsim`` (and ``nuplan``) on sys.path.
+Each case imports the package in a fresh interpreter with a fake ``navsim`` (and ``nuplan``) on sys.path. An
+installed NAVSIM / nuplan-devkit (NAVSIM's own environment, an editable install, DRIVEDPO_NAVSIM_ROOT) is hidden
+from that interpreter: ``navsim`` and ``nuplan`` are found in the fake site only, so "not installed" means that.
 """
 
 from __future__ import annotations
@@ -37,6 +39,23 @@ CLASSES = (
 NAVSIM_DATACLASSES_OK = "".join(f"class {c}:\n    pass\n" for c in CLASSES)
 
 
+# Runs first in the child: a meta-path finder ahead of every other (site-packages, .pth paths, editable-install
+# finders) that resolves the top-level navsim / nuplan packages in the fake site only, and reports them missing
+# (ModuleNotFoundError, as for a machine without them) when the fake site lacks them.
+ONLY_FAKE_SITE = """
+import importlib.machinery, sys
+class _OnlyFakeSite:
+    def find_spec(self, name, path=None, target=None):
+        if name not in ("navsim", "nuplan"):
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(name, [{site!r}])
+        if spec is None:
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+        return spec
+sys.meta_path.insert(0, _OnlyFakeSite())
+"""
+
+
 def _run(tmp_path, files, code, no_navsim=None):
     site = tmp_path / "site"
     for rel, text in files.items():
@@ -44,12 +63,17 @@ def _run(tmp_path, files, code, no_navsim=None):
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_text(text)
     env = dict(os.environ)
-    env.pop("DRIVEDPO_NO_NAVSIM", None)
+    for var in ("DRIVEDPO_NO_NAVSIM", "DRIVEDPO_NAVSIM_ROOT", "DRIVEDPO_NUPLAN_ROOT"):
+        env.pop(var, None)
     if no_navsim is not None:
         env["DRIVEDPO_NO_NAVSIM"] = no_navsim
     env["PYTHONPATH"] = os.pathsep.join([str(site), str(ROOT)])
     return subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", ONLY_FAKE_SITE.format(site=str(site)) + textwrap.dedent(code)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
 
 
