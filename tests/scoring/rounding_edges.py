@@ -13,7 +13,7 @@ fixtures hold one machine's rounding there, so a fixed expectation cannot hold o
 candidate:
 
 * every "ambiguous" row (a pose / centroid pair whose dot product, written here from its definition and
-  evaluated with this machine's numpy, lies within :data:`EDGE_ULPS` ulps of +-1, or whose angle lies within
+  evaluated with the running machine's numpy, lies within :data:`EDGE_ULPS` ulps of +-1, or whose angle lies within
   :data:`ANGLE_EDGE` rad of the 30 / 150 deg thresholds) can round either way on some platform;
 * the scorer is run once per assignment of those rows' outcomes (row values forced in
   ``collisions._relative_angle``), which gives the values NAVSIM can give for each candidate on some platform;
@@ -21,9 +21,9 @@ candidate:
   usual parity test, nothing re-derived);
 * for a candidate that hinges on the rounding, the stored NAVSIM values must be among the values some
   assignment gives (else the fixture disagrees with the scorer for another reason), and the scorer's values
-  must equal those of the assignment that nuPlan's expression gives on THIS machine;
+  must equal those of the assignment that nuPlan's expression gives on the RUNNING machine;
 * at every ambiguous row the scorer's own angle must lead to the decision (ahead, behind) that nuPlan's
-  expression gives on this machine.
+  expression gives on the running machine.
 
 :class:`Arithmetic` models another platform's ddot (fused or plain multiply-adds) for the tests that simulate
 one (tests/scoring/test_navsim_parity_collinear.py).
@@ -67,8 +67,8 @@ class Arithmetic:
     norm: Callable[[np.ndarray], float]
 
 
-#: this machine: numpy's own np.dot / np.linalg.norm (BLAS ddot of this numpy build on this CPU)
-HERE = Arithmetic("this machine", lambda a, b: float(np.dot(a, b)), lambda v: float(np.linalg.norm(v)))
+#: the running machine: numpy's own np.dot / np.linalg.norm (the BLAS ddot of the installed numpy on the running CPU)
+HERE = Arithmetic("the running machine", lambda a, b: float(np.dot(a, b)), lambda v: float(np.linalg.norm(v)))
 #: a ddot whose loop is compiled into fused multiply-adds: fma(a1, b1, a0 * b0)
 FUSED = Arithmetic(
     "fused ddot",
@@ -205,15 +205,24 @@ def _slots(keys: Sequence[Key], owners: List[Optional[set]], n: int) -> Dict[Key
     return slot
 
 
+def _spread(sub: Dict[str, np.ndarray], full: Dict[str, np.ndarray], rows: np.ndarray) -> Dict[str, np.ndarray]:
+    """The full run's values with those of ``rows`` replaced by a run of those rows only."""
+    out = {k: np.array(v, dtype=np.float64, copy=True) for k, v in full.items()}
+    for k in out:
+        out[k][rows] = sub[k]
+    return out
+
+
 @dataclass
 class EdgeReport:
     """What :func:`check_against_navsim` found: ambiguous rows, candidates whose NAVSIM values hinge on them,
-    and the candidates (of those) where this machine's expectation differs from the stored one."""
+    and the candidates (of those) where the running machine's expectation differs from the stored one."""
 
     ambiguous_rows: int
     hinge: List[int]
     rederived: List[int]
     runs: int
+    result: object = None  # the scorer's result (the run without forced rows)
 
 
 def check_against_navsim(
@@ -223,13 +232,16 @@ def check_against_navsim(
     values: Callable[[object], Dict[str, np.ndarray]],
     label: str = "",
     arith: Arithmetic = HERE,
+    run_rows: Optional[Callable[[np.ndarray], object]] = None,
 ) -> EdgeReport:
     """Assert that the scorer equals NAVSIM on the machine modelled by ``arith`` (default: this one).
 
     ``run()`` scores the fixture's candidates and returns a result with ``states`` (P, T, >= 3) (the simulated
     candidate states, global rear axle x, y, heading); ``values(result)`` -> {name: (P,) array} of the compared
     values, ``stored`` the NAVSIM values under the same names, ``tolerances`` {name: absolute tolerance} (0 for
-    discrete metrics; NaN equals NaN)."""
+    discrete metrics; NaN equals NaN). ``run_rows(rows)``, when given, scores only the candidates ``rows`` (each
+    candidate scored on its own, as the reactive scorer does): the runs that enumerate the roundings then score
+    only the candidates with ambiguous rows, provided their simulated states are the full run's bit for bit."""
     with recording(arith) as rec:
         res = run()
         got = values(res)
@@ -246,12 +258,18 @@ def check_against_navsim(
             slot = _slots(keys, owners, n)
             m = max(slot.values()) + 1
             assert m <= MAX_SLOTS, f"{label}: {len(keys)} ambiguous rows need 2**{m} runs"
+            rerun = lambda: values(run())
+            if run_rows is not None and all(o is not None for o in owners):
+                rows = np.array(sorted(set().union(*owners)))
+                sub = run_rows(rows)
+                if np.array_equal(np.asarray(sub.states), np.asarray(res.states)[rows]):
+                    rerun = lambda: _spread(values(run_rows(rows)), got, rows)
             combos = []
             for j in range(2**m):
                 rec.assign = lambda k, j=j: rec.rows[k][0][(j >> slot[k]) & 1] if k in slot else rec.rows[k][1]
-                combos.append(values(run()))
+                combos.append(rerun())
             rec.assign = lambda k: rec.rows[k][1]  # nuPlan's expression on the modelled machine
-            machine = values(run())
+            machine = rerun()
             rec.assign = None
     if not keys:
         hinge: List[int] = []
@@ -283,7 +301,7 @@ def check_against_navsim(
             f"{got[k][bad[0]]}, expected {expected[k][bad[0]]}, stored {stored[k][bad[0]]}; "
             f"{'re-derived' if bad[0] in hinge else 'stored value'})"
         )
-    return EdgeReport(len(keys), hinge, rederived, runs)
+    return EdgeReport(len(keys), hinge, rederived, runs, res)
 
 
 class _NumpyWith(types.SimpleNamespace):

@@ -3,7 +3,9 @@
 Fixtures: tests/fixtures/navsim_v2/edge/<scene>.npz, made by make_v2_fixtures.py (one ``pdm_score`` call per
 candidate, LogReplayTrafficAgents, human_penalty_filter True; ``u_*`` with the filter off; ``human_*`` the
 human trajectory's own metrics) on the scenes in tests/fixtures/navsim_v2/scenes/. Every discrete metric must
-be equal on every candidate; EP, EPDMS and raw progress within 1e-9; both backends.
+be equal on every candidate; EP, EPDMS and raw progress within 1e-9; both backends. Where NAVSIM's own value
+follows the platform's rounding (an object on the ego's axis: the "agent ahead" / "behind" dot product within
+ulps of +-1), the expectation is nuPlan's expression on the running machine (tests/scoring/rounding_edges.py).
 """
 
 import glob
@@ -15,6 +17,8 @@ import pytest
 
 from navsim_drivedpo.scenes.scene_json import load_scene_json
 from navsim_drivedpo.scoring.v2 import score_candidates_v2
+
+from rounding_edges import check_against_navsim  # tests/scoring/rounding_edges.py
 
 HERE = os.path.dirname(__file__)
 FIX = os.path.join(HERE, "..", "fixtures", "navsim_v2")
@@ -51,22 +55,49 @@ def test_fixtures_present():
     assert len(EDGE) >= 22
 
 
+UNFILTERED = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc")
+
+
+def _check(run, fx, name, filtered=True):
+    """The scorer's EPDMS metrics (``run()``) against NAVSIM's ``fx``: equal where NAVSIM's value does not hinge
+    on the platform's rounding, equal to nuPlan's expression on the running machine where it does (rounding_edges.py);
+    with ``filtered`` also the filter-off metrics (u_*) and the human's own (human_*). Returns the result."""
+    tol = {**{k: 0.0 for k in DISCRETE}, "ep": TOL, "score": TOL}
+    if filtered:
+        tol.update({"u_" + k: 0.0 for k in UNFILTERED if "u_" + k in fx.files})
+        tol.update({"human_" + k: 0.0 for k in UNFILTERED if "human_" + k in fx.files})
+        if "u_ep" in fx.files:
+            tol["u_ep"] = TOL
+    n = len(fx["score"])
+
+    def values(res):
+        out = {k: getattr(res, k) for k in (*DISCRETE, "ep", "score")}
+        for k in tol:
+            if k.startswith("u_"):
+                out[k] = res.unfiltered[k[2:]]
+            elif k.startswith("human_"):
+                out[k] = np.full(n, res.human[k[6:]])
+        return out
+
+    stored = {k: (np.full(n, float(fx[k])) if k.startswith("human_") else fx[k]) for k in tol}
+    res = check_against_navsim(run, stored, tol, values, name).result
+    d = np.abs(res.progress_raw - fx["progress_raw"])
+    assert d.max() <= PROGRESS_TOL, f"{name}: |dprogress_raw| max {d.max()} at candidate {int(d.argmax())}"
+    return res
+
+
 @pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
 def test_edge_scene_matches_navsim_v2(path, backend):
     fx = np.load(path)
     name, scene = _scene(fx)
     assert bool(fx["valid"].all())
-    res = score_candidates_v2(scene, fx["candidates"], float(fx["interval"]), backend=backend)
-    for k in DISCRETE:
-        _equal(getattr(res, k), fx[k], f"{name}: {k}")
-    for k, tol in (("ep", TOL), ("score", TOL), ("progress_raw", PROGRESS_TOL)):
-        d = np.abs(getattr(res, k) - fx[k])
-        assert d.max() <= tol, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"
-    for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):  # the filter-off run
-        _equal(res.unfiltered[k], fx["u_" + k], f"{name}: unfiltered {k}")
-        if "human_" + k in fx.files:
-            assert res.human[k] == float(fx["human_" + k]), f"{name}: human {k}"
-    assert np.abs(res.unfiltered["ep"] - fx["u_ep"]).max() <= TOL
+    _check(
+        lambda: score_candidates_v2(
+            scene, fx["candidates"], float(fx["interval"]), backend=backend, return_states=True
+        ),
+        fx,
+        name,
+    )
 
 
 def test_filter_off_matches_navsim_v2_filter_off():
@@ -76,8 +107,15 @@ def test_filter_off_matches_navsim_v2_filter_off():
         name, scene = _scene(fx)
         res = score_candidates_v2(scene, fx["candidates"], float(fx["interval"]), human_filter=False, backend="numpy")
         assert res.filtered == []
-        d = np.abs(res.score - fx["u_score"])
-        assert d.max() <= TOL, f"{name}: |dscore| (filter off) max {d.max()}"
+        run = lambda: score_candidates_v2(
+            scene, fx["candidates"], float(fx["interval"]), human_filter=False, backend="numpy", return_states=True
+        )
+        u = {"score": fx["u_score"], "ep": fx["u_ep"], **{k: fx["u_" + k] for k in UNFILTERED}}
+        check_against_navsim(run, u, {**{k: 0.0 for k in UNFILTERED}, "ep": TOL, "score": TOL}, _plain_values, name)
+
+
+def _plain_values(res):
+    return {k: getattr(res, k) for k in (*UNFILTERED, "ep", "score")}
 
 
 def test_fixtures_exercise_the_v2_metrics():
@@ -129,12 +167,8 @@ def test_full_vocabulary_matches_navsim_v2(path, vocab_8192_path, backend):
         assert str(fx["vocab_sha256"]) == hashlib.sha256(fh.read()).hexdigest()
     name, scene = _scene(raw)
     assert bool(fx["valid"].all())
-    res = score_candidates_v2(scene, np.load(vocab_8192_path), 0.1, backend=backend)
-    for k in DISCRETE:
-        _equal(getattr(res, k), fx[k], f"{name}: {k}")
-    for k, tol in (("ep", TOL), ("score", TOL), ("progress_raw", PROGRESS_TOL)):
-        d = np.abs(getattr(res, k) - fx[k])
-        assert d.max() <= tol, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"
+    vocab = np.load(vocab_8192_path)
+    _check(lambda: score_candidates_v2(scene, vocab, 0.1, backend=backend, return_states=True), fx, name, False)
 
 
 def test_previous_states_argument_overrides_the_block():
@@ -168,9 +202,4 @@ def test_vocabulary_sample_matches_navsim_v2(path, vocab_8192_path, backend):
     name, scene = _scene(raw)
     assert bool(fx["valid"].all())
     cands = np.load(vocab_8192_path)[fx["anchor_rows"]]
-    res = score_candidates_v2(scene, cands, 0.1, backend=backend)
-    for k in DISCRETE:
-        _equal(getattr(res, k), fx[k], f"{name}: {k}")
-    for k, tol in (("ep", TOL), ("score", TOL), ("progress_raw", PROGRESS_TOL)):
-        d = np.abs(getattr(res, k) - fx[k])
-        assert d.max() <= tol, f"{name}: |d{k}| max {d.max()} at candidate {int(d.argmax())}"
+    _check(lambda: score_candidates_v2(scene, cands, 0.1, backend=backend, return_states=True), fx, name, False)
