@@ -98,10 +98,19 @@ def vehicle_parameters_from_json(scene: Dict[str, Any]):
     )
 
 
+def ego_status_dtype(scene: Dict[str, Any]):
+    """The ``EgoStatus`` velocity / acceleration dtype of the scene: float32 as ``Scene._build_ego_status`` stores a log
+    frame's, float64 where the ``navsim_v2`` block says ``ego_status_dtype: "float64"`` (an ``EgoStatus`` NAVSIM
+    unpickles as it was stored, ``Scene.load_from_disk``)."""
+    block = scene.get("navsim_v2") or {}
+    return np.float64 if block.get("ego_status_dtype") == "float64" else np.float32
+
+
 def build_ego_state(scene: Dict[str, Any], vehicle_parameters=None):
     """Mirrors ``NavSimScenario.get_ego_state_at_iteration`` + ``Scene._build_ego_status``:
-    pose float64, velocity/acceleration stored as float32 (``EgoStatus``), steering 0 (NAVSIM always uses 0).
-    Optional JSON angular fields are passed when non-zero (NAVSIM itself never sets them)."""
+    pose float64, velocity/acceleration stored as float32 (``EgoStatus``; float64 with ``ego_status_dtype``),
+    steering 0 (NAVSIM always uses 0). Optional JSON angular fields are passed when non-zero (NAVSIM itself never
+    sets them)."""
     from nuplan.common.actor_state.ego_state import EgoState
     from nuplan.common.actor_state.state_representation import StateSE2, StateVector2D, TimePoint
 
@@ -110,8 +119,9 @@ def build_ego_state(scene: Dict[str, Any], vehicle_parameters=None):
     ego = scene["ego"]
     ra = ego["rear_axle"]
     ego_pose = np.array([ra["x"], ra["y"], ra["heading"]], dtype=np.float64)
-    ego_velocity = np.array([ego["velocity"]["x"], ego["velocity"]["y"]], dtype=np.float32)
-    ego_acceleration = np.array([ego["acceleration"]["x"], ego["acceleration"]["y"]], dtype=np.float32)
+    dt = ego_status_dtype(scene)
+    ego_velocity = np.array([ego["velocity"]["x"], ego["velocity"]["y"]], dtype=dt)
+    ego_acceleration = np.array([ego["acceleration"]["x"], ego["acceleration"]["y"]], dtype=dt)
     kwargs = {}
     for key, arg in (
         ("angular_velocity", "angular_vel"),

@@ -11,8 +11,9 @@ what v2.2's metric cache holds beyond v1.1, each through NAVSIM's own code where
   ``TrafficLightStatusData(RED, id, t)`` for the ids listed red at JSON step 5 i, and
   ``MetricCacheProcessor._build_pdm_observation`` with a route-lane dictionary of the JSON's route lanes;
 * ``past_human_trajectory``: ``InterpolatedTrajectory`` of EgoStates built like
-  ``navsim_scenario_utils.ego_status_to_ego_state`` (float32 velocity / acceleration, steering 0) from
-  ``navsim_v2.ego_history`` (None when the block has no history: NAVSIM then leaves HC at 1);
+  ``navsim_scenario_utils.ego_status_to_ego_state`` (float32 velocity / acceleration, float64 with
+  ``ego_status_dtype``, steering 0) from ``navsim_v2.ego_history``, the current frame appended from ``ego`` when the
+  history leaves it out (None when the block has no history: NAVSIM then leaves HC at 1);
 * ``human_trajectory``: ``Trajectory(poses, TrajectorySampling(time_horizon=4, interval_length=0.5))`` from
   ``navsim_v2.human_trajectory``; ``scene_type`` ORIGINAL / SYNTHETIC from ``navsim_v2.scene_type``.
 """
@@ -103,13 +104,18 @@ def build_past_trajectory(scene: Dict[str, Any], vehicle_parameters):
     from nuplan.common.actor_state.state_representation import StateSE2, StateVector2D, TimePoint
     from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
 
-    rows = ((scene.get("navsim_v2") or {}).get("ego_history") or {}).get("states") or []
+    rows = list(((scene.get("navsim_v2") or {}).get("ego_history") or {}).get("states") or [])
+    ego = scene["ego"]
+    if rows and int(rows[-1][0]) < int(ego["time_us"]):  # past frames only: NAVSIM's past trajectory ends with now
+        ra, v, a = ego["rear_axle"], ego["velocity"], ego["acceleration"]
+        rows.append([int(ego["time_us"]), ra["x"], ra["y"], ra["heading"], v["x"], v["y"], a["x"], a["y"]])
     if len(rows) < 2:
         return None
+    dt = nfj.ego_status_dtype(scene)
     states = []
     for r in rows:
-        vel = np.array(r[4:6], dtype=np.float32)
-        acc = np.array(r[6:8], dtype=np.float32)
+        vel = np.array(r[4:6], dtype=dt)
+        acc = np.array(r[6:8], dtype=dt)
         states.append(
             EgoState.build_from_rear_axle(
                 StateSE2(float(r[1]), float(r[2]), float(r[3])),
@@ -135,7 +141,11 @@ def build_human_trajectory(scene: Dict[str, Any]):
 
 
 def is_synthetic(scene: Dict[str, Any]) -> bool:
-    return (scene.get("navsim_v2") or {}).get("scene_type", "original") == "synthetic"
+    """``navsim_v2.scene_type``; when absent, synthetic exactly when the block has no human trajectory (as the
+    package's importer, scenes/v2_block.py: NAVSIM's metric caches hold one on every original frame)."""
+    block = scene.get("navsim_v2") or {}
+    default = "original" if block.get("human_trajectory") is not None else "synthetic"
+    return block.get("scene_type", default) == "synthetic"
 
 
 def build_metric_cache_v2(scene_or_path):
