@@ -65,7 +65,8 @@ def test_the_worked_example_runs_as_documented(tmp_path, monkeypatch, capsys):
         if not words:
             continue
         if words[0] == "cp":
-            shutil.copy(os.path.join(ROOT, words[1]), tmp_path / words[2])
+            assert words[1].startswith("$CHECKOUT/"), line
+            shutil.copy(os.path.join(ROOT, words[1][len("$CHECKOUT/") :]), tmp_path / words[2])
         elif words[0] == "python":
             printed.append(_run_python(words[1], str(tmp_path)))
             ran.add(words[1])
