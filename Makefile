@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DEMO_OUT ?= demo_output
 
-.PHONY: venv demo lint test bench clean
+.PHONY: venv demo lint test test-navsim-env bench clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,20 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest tests
+
+# NAVSIM v1.1's official environment (Python 3.9, torch 2.0.1, numpy 1.23.4, its requirements, NAVSIM and
+# nuplan-devkit installed from checkouts), built from the package index under NAVSIM_ENV (outside the checkout),
+# then the suite there with NAVSIM installed and again with DRIVEDPO_NAVSIM_ROOT / DRIVEDPO_NUPLAN_ROOT set.
+# NAVSIM_SRC / NUPLAN_SRC: the checkouts (NAVSIM tag v1.1, nuplan-devkit tag nuplan-devkit-v1.2); see docs/navsim.md.
+# SKIP_BUILD=1 reuses the environment. torch 2.0.1 from the index is a CUDA build: a few GB under NAVSIM_ENV.
+NAVSIM_SRC ?=
+NUPLAN_SRC ?=
+PYTHON39 ?= python3.9
+NAVSIM_ENV ?= $(or $(TMPDIR),/tmp)/navsim-v1.1-py39
+
+test-navsim-env:
+	NAVSIM_SRC="$(NAVSIM_SRC)" NUPLAN_SRC="$(NUPLAN_SRC)" PYTHON39="$(PYTHON39)" NAVSIM_ENV="$(NAVSIM_ENV)" \
+		bash tools/navsim_e2e/build_navsim_env.sh
 
 # The benchmarks take their inputs as arguments: the checkout's JSON edge scenes and, when present, the public
 # 8192-anchor vocabulary next to the checkout (else the package's default vocabulary).
