@@ -4,7 +4,9 @@ Fixtures: tests/fixtures/navsim_v2_reactive/<scene>.npz, made by make_reactive_f
 call per candidate with ``NavsimIDMTrafficAgents`` as navsim_IDM_traffic_agents.yaml configures it,
 human_penalty_filter True) on the scenes of tests/fixtures/navsim_v2_reactive/scenes/ (repo scenes plus a
 ``lane_graph`` block). Every discrete metric equal on every candidate, EP / EPDMS within 1e-9, the human's
-own metrics equal, and the IDM vehicles of every candidate's world at the same poses.
+own metrics equal, and the IDM vehicles of every candidate's world at the same poses. Where NAVSIM's own value
+follows the platform's rounding (an object on the ego's axis: the "agent ahead" / "behind" dot product within
+ulps of +-1), the expectation is nuPlan's expression on the running machine (tests/scoring/rounding_edges.py).
 """
 
 import glob
@@ -15,11 +17,14 @@ import os
 import numpy as np
 import pytest
 
+import navsim_drivedpo.scoring.collisions as col
 from navsim_drivedpo.scenes.lane_graph import lane_graph_from_json_dict
 from navsim_drivedpo.scenes.scene_json import load_scene_json
 from navsim_drivedpo.scoring.v2 import score_candidates_v2
 from navsim_drivedpo.scoring.v2.reactive import ReactiveWorld, score_candidates_v2_reactive
 from navsim_drivedpo.simulation.traffic_idm import simulate_idm
+
+from rounding_edges import check_against_navsim, nuplan_angle  # tests/scoring/rounding_edges.py
 
 HERE = os.path.dirname(__file__)
 FIX = os.path.join(HERE, "..", "fixtures", "navsim_v2_reactive")
@@ -30,12 +35,11 @@ NPZ = [  # scene fixtures (two_stage.npz is tests/evaluation/test_two_stage.py's
 ]
 DISCRETE = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
 TOL = 1e-9
-#: (scene, candidate, metric) where our value differs from NAVSIM's: none. Candidate 36 of straight_3lane_lead and
-#: idm_stalled_parked differed in TTC until scoring/collisions._relative_angle let nuPlan's own arithmetic
-#: (np.dot / np.linalg.norm, BLAS rounding) decide where the dot product is within rounding of 1: an IDM agent
-#: snapped on a baseline collinear with the ego's path gave 1 + 1 ulp (-> NaN -> "not ahead") with a plain
-#: a*b + c*d and 1 - 1 ulp (ahead -> TTC 0) in NAVSIM (test_collinear_agent_is_ahead_as_in_nuplan).
-KNOWN: set = set()
+TOLERANCES = {**{k: 0.0 for k in DISCRETE}, "ep": TOL, "score": TOL}
+HUMAN = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc")
+#: where NAVSIM's own TTC follows the platform's rounding (tests/scoring/rounding_edges.py): candidate 36 of
+#: straight_3lane_lead and idm_stalled_parked, an IDM agent snapped on a baseline collinear with the ego's path, whose
+#: "agent ahead" dot product lies within an ulp of 1 (the fixtures' machine: 1 - 1 ulp, ahead, TTC 0)
 COLLINEAR = {("straight_3lane_lead", 36, "ttc"), ("idm_stalled_parked", 36, "ttc")}
 
 
@@ -69,28 +73,39 @@ def backend(request):
     return request.param
 
 
+def _values(z):
+    def values(r):
+        out = {k: getattr(r, k) for k in TOLERANCES}
+        n = len(out["score"])
+        out.update({"human_" + k: np.full(n, r.human[k]) for k in HUMAN if "human_" + k in z})
+        return out
+
+    return values
+
+
+def _check(z, scene, graph, backend, world, rows=None, **kw):
+    """The reactive scores of the fixture's candidates (``rows``: those only) against NAVSIM on the running machine."""
+    cands = z["candidates"] if rows is None else z["candidates"][rows]
+    score = lambda c: score_candidates_v2_reactive(
+        scene, c, float(z["interval"]), graph, backend=backend, world=world, return_states=True
+    )
+    values = _values(z)
+    tol = {**TOLERANCES, **{"human_" + k: 0.0 for k in HUMAN if "human_" + k in z}}
+    sel = slice(None) if rows is None else rows
+    stored = {k: (z[k][sel] if not k.startswith("human_") else np.full(len(cands), float(z[k]))) for k in tol}
+    return check_against_navsim(
+        lambda: score(cands), stored, tol, values, str(z["scene_name"]), run_rows=lambda r: score(cands[r]), **kw
+    )
+
+
 @pytest.mark.parametrize("npz", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
 def test_reactive_parity(npz, backend):
     z, scene, graph = _load(npz)
     assert z["valid"].all()
     world = ReactiveWorld(scene, graph)
-    r = score_candidates_v2_reactive(
-        scene, z["candidates"], float(z["interval"]), graph, backend=backend, world=world, return_states=True
-    )
     name = str(z["scene_name"])
-    known = {(c, k) for s, c, k in KNOWN if s == name}
-    mismatched = set()
-    for k in DISCRETE:
-        got, want = getattr(r, k), z[k]
-        same = (got == want) | (np.isnan(got) & np.isnan(want))
-        mismatched |= {(int(c), k) for c in np.flatnonzero(~same)}
-    assert np.max(np.abs(r.ep - z["ep"])) <= TOL
-    mismatched |= {(int(c), "score") for c in np.flatnonzero(np.abs(r.score - z["score"]) > TOL)}
-    assert mismatched == known, f"{name}: mismatches {sorted(mismatched)}, expected {sorted(known)}"
+    r = _check(z, scene, graph, backend, world).result  # every metric, EP, EPDMS and the human's own metrics
     assert np.max(np.abs(r.progress_raw - z["progress_raw"])) <= 1e-6
-    for k in ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc"):
-        if "human_" + k in z:
-            assert r.human[k] == float(z["human_" + k]), (name, k)
     if backend != "numpy":
         return
     # the IDM world each candidate was scored in
@@ -106,21 +121,18 @@ def test_reactive_parity(npz, backend):
 
 
 def test_collinear_agent_is_ahead_as_in_nuplan():
-    """The two candidates whose TTC hinged on 1 ulp of the "agent ahead" dot product now match NAVSIM."""
-    import navsim_drivedpo.scoring.collisions as col
-
+    """The two candidates whose TTC hinges on the rounding of the "agent ahead" dot product: NAVSIM's stored TTC
+    is one of the roundings, the scorer's is nuPlan's expression on the running machine."""
     for name in sorted({s for s, _, _ in COLLINEAR}):
         z, scene, graph = _load(os.path.join(FIX, name + ".npz"))
-        rows = sorted({c for s, c, _ in COLLINEAR if s == name})
-        r = score_candidates_v2_reactive(scene, z["candidates"][rows], float(z["interval"]), graph, backend="numpy")
-        for k in DISCRETE:
-            _equal(getattr(r, k), z[k][rows], f"{name} {k}")
-        assert np.max(np.abs(r.score - z["score"][rows])) <= TOL
+        rows = np.array(sorted({c for s, c, _ in COLLINEAR if s == name}))
+        rep = _check(z, scene, graph, "numpy", ReactiveWorld(scene, graph), rows)
+        assert rep.hinge == list(range(len(rows))), f"{name}: the candidates {rows.tolist()} hinge on rounding"
     # the edge itself: an object exactly on the ego's axis, where a plain a*b + c*d can round past 1
     h = np.arctan2(3.0, 4.0)
     rear = np.array([[300000.0, 4000000.0, h]])
     cen = rear[:, :2] + 7.0 * np.array([[np.cos(h), np.sin(h)]])
-    want = col._nuplan_relative_angle(rear[0, 0], rear[0, 1], h, cen[0, 0], cen[0, 1])
+    want = nuplan_angle(rear[0, 0], rear[0, 1], h, cen[0, 0], cen[0, 1])
     got = col._relative_angle(rear, cen)[0]
     assert (np.isnan(got) and np.isnan(want)) or got == want
 
@@ -169,8 +181,6 @@ def test_shortcut_off_gives_the_same_scores():
 
 
 SAMPLE = sorted(glob.glob(os.path.join(FIX, "vocab_sample", "*.npz")))
-#: (scene, sample row, metric) known to differ, for the reason given at KNOWN
-KNOWN_SAMPLE: set = set()
 
 
 @pytest.mark.parametrize("npz", SAMPLE, ids=[os.path.basename(p)[:-4] for p in SAMPLE])
@@ -183,12 +193,7 @@ def test_vocabulary_sample_reactive_parity(npz, vocab_8192_path):
     _, scene, graph = _load(os.path.join(FIX, name + ".npz"))
     cands = np.load(vocab_8192_path).astype(np.float64)[z["anchor_rows"]]
     assert z["valid"].all()
-    r = score_candidates_v2_reactive(scene, cands, 0.1, graph, backend="numpy")
-    mismatched = set()
-    for k in DISCRETE:
-        got, want = getattr(r, k), z[k]
-        same = (got == want) | (np.isnan(got) & np.isnan(want))
-        mismatched |= {(int(c), k) for c in np.flatnonzero(~same)}
-    mismatched |= {(int(c), "score") for c in np.flatnonzero(np.abs(r.score - z["score"]) > TOL)}
-    assert mismatched == {(c, k) for s, c, k in KNOWN_SAMPLE if s == name}, f"{name}: {sorted(mismatched)}"
-    assert np.max(np.abs(r.ep - z["ep"])) <= TOL
+    score = lambda c: score_candidates_v2_reactive(scene, c, 0.1, graph, backend="numpy", return_states=True)
+    stored = {k: z[k] for k in TOLERANCES}
+    values = lambda r: {k: getattr(r, k) for k in TOLERANCES}
+    check_against_navsim(lambda: score(cands), stored, TOLERANCES, values, name, run_rows=lambda r: score(cands[r]))

@@ -64,7 +64,7 @@ def _check(path, backend="numpy", **kw):
 
 @pytest.mark.parametrize("path", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
 def test_collinear_lead_matches_navsim(path, backend):
-    """Equal to NAVSIM v1.1 on this machine: stored values where they do not hinge on rounding, nuPlan's
+    """Equal to NAVSIM v1.1 on the running machine: stored values where they do not hinge on rounding, nuPlan's
     expression evaluated here where they do."""
     _check(path, backend)
 
