@@ -16,12 +16,12 @@ NAVSIM's own Hydra path (``agent=drivedpo_agent`` in NAVSIM's scripts) is NAVSIM
 
 from __future__ import annotations
 
+import inspect
 import os
 import re
 from typing import Any, Callable, Dict, Mapping, Optional
 
-import yaml
-
+from ..common.config_files import read_config_file
 from ..common.errors import ConfigTargetError
 
 __all__ = [
@@ -30,6 +30,8 @@ __all__ = [
     "agent_from_yaml",
     "locate",
     "check_targets",
+    "check_arguments",
+    "check_agent_config",
     "ALLOWED_TARGETS",
     "SHIPPED_AGENT_DIR",
     "shipped_agent_yaml",
@@ -166,18 +168,38 @@ def _merge(base: Dict[str, Any], overrides: Mapping[str, Any]) -> Dict[str, Any]
 
 
 def load_agent_yaml(path: str, **overrides: Any) -> Dict[str, Any]:
-    """The YAML as a plain dict, interpolations resolved and overrides merged (nothing instantiated); a
-    ``_target_`` outside :data:`ALLOWED_TARGETS` is refused here already (:class:`ConfigTargetError`)."""
-    if not os.path.isfile(path):
+    """The YAML as a plain dict, interpolations resolved and overrides merged (nothing instantiated), read with the
+    bounded reader (``common.config_files``: size, nesting, aliases, tags, duplicate keys); a ``_target_`` outside
+    :data:`ALLOWED_TARGETS`, an ``_args_`` list and a key that is no argument of its node's class are refused here
+    already (:class:`ConfigTargetError`, :func:`check_arguments`)."""
+    if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: agent config not found")
-    with open(path) as fh:
-        node = yaml.safe_load(fh)
+    node = read_config_file(path, what="agent config")
     if not isinstance(node, dict):
         raise ValueError(f"{path}: an agent config must be a mapping, got {type(node).__name__}")
     node = _resolve(node, os.path.basename(path))
     node = _merge(node, overrides)
     check_targets(node, path)
+    check_arguments(node, path)
     return node
+
+
+def check_agent_config(agent: str, overrides: Dict[str, Any], source: str) -> None:
+    """Check (nothing built) that the agent YAML ``agent`` loads with ``overrides`` (shared by train and ablation
+    configs): the overrides' own ``_target_`` nodes and keys are named in ``source`` (the user's config), a
+    problem of the YAML in the YAML's file."""
+    check_targets(overrides, source, "agent_overrides")
+    if not isinstance(agent, str) or not os.path.exists(agent):
+        raise ValueError(f"{source}: field 'agent': agent YAML not found: {agent!r}")
+    try:
+        load_agent_yaml(agent, **overrides)
+    except ConfigTargetError as e:
+        top = e.key.split(".")[0].split("[")[0]
+        if top in {str(k).split(".")[0] for k in overrides}:
+            raise ConfigTargetError(source, f"agent_overrides.{e.key}", e.reason) from None
+        raise ValueError(f"{source}: field 'agent': {e}") from None
+    except ValueError as e:
+        raise ValueError(f"{source}: field 'agent': {e}") from None
 
 
 def locate(target: str) -> Any:
@@ -216,27 +238,84 @@ def check_targets(node: Any, source: Optional[str] = None, where: str = "") -> N
             )
     if node.get("_partial_") not in (None, False):
         raise ConfigTargetError(source, _key(where, "_partial_"), "_partial_ is not supported (configs are data)")
+    if "_args_" in node:
+        raise ConfigTargetError(
+            source, _key(where, "_args_"), "positional _args_ are not supported: give the arguments by name"
+        )
     for k, v in node.items():
         if k not in _HYDRA_KEYS:
             check_targets(v, source, _key(where, k))
 
 
-def _build(node: Any) -> Any:
+def _parameters(target: str) -> Optional[inspect.Signature]:
+    try:
+        return inspect.signature(ALLOWED_TARGETS[target]())
+    except (TypeError, ValueError):  # no signature to check (a C class): the constructor's own error stands
+        return None
+
+
+def check_arguments(node: Any, source: Optional[str] = None, where: str = "") -> None:
+    """Refuse (:class:`ConfigTargetError`, naming file and key path) a key of a ``_target_`` node that is not an
+    argument of the class it names, and a required argument that is missing: checked against the class's
+    signature before anything is built (the constructor would raise a bare ``TypeError``). Call it after
+    :func:`check_targets` (it imports the allowed classes)."""
     if isinstance(node, list):
-        return [_build(v) for v in node]
+        for i, v in enumerate(node):
+            check_arguments(v, source, f"{where}[{i}]")
+        return
+    if not isinstance(node, dict):
+        return
+    target = node.get("_target_")
+    if isinstance(target, str) and target in ALLOWED_TARGETS:
+        sig = _parameters(target)
+        if sig is not None:
+            params = sig.parameters
+            if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+                named = [
+                    n for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n != "self"
+                ]
+                for k in node:
+                    if k not in _HYDRA_KEYS and k not in named:
+                        cls = target.rsplit(".", 1)[-1]
+                        raise ConfigTargetError(
+                            source, _key(where, k), f"not an argument of {cls} (known: {', '.join(named)})"
+                        )
+            for n, p in params.items():
+                if (
+                    n != "self"
+                    and p.default is inspect.Parameter.empty
+                    and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+                    and n not in node
+                ):
+                    raise ConfigTargetError(
+                        source, _key(where, n), f"missing: a required argument of {target.rsplit('.', 1)[-1]}"
+                    )
+    for k, v in node.items():
+        if k not in _HYDRA_KEYS:
+            check_arguments(v, source, _key(where, k))
+
+
+def _build(node: Any, source: Optional[str] = None, where: str = "") -> Any:
+    if isinstance(node, list):
+        return [_build(v, source, f"{where}[{i}]") for i, v in enumerate(node)]
     if not isinstance(node, dict):
         return node
-    kwargs = {k: _build(v) for k, v in node.items() if k not in _HYDRA_KEYS}
+    kwargs = {k: _build(v, source, _key(where, k)) for k, v in node.items() if k not in _HYDRA_KEYS}
     if "_target_" not in node:
         return kwargs
-    return ALLOWED_TARGETS[node["_target_"]]()(**kwargs)
+    cls = ALLOWED_TARGETS[node["_target_"]]()
+    try:
+        return cls(**kwargs)
+    except TypeError as e:  # a value of the wrong type deep in the constructor: one line naming the node
+        raise ConfigTargetError(source, where or "<top level>", f"cannot build {node['_target_']}: {e}") from None
 
 
 def instantiate(node: Any, source: Optional[str] = None) -> Any:
     """Hydra-style recursive instantiation of ``_target_`` nodes in plain dicts / lists, restricted to
     :data:`ALLOWED_TARGETS`: the whole tree is checked first (:func:`check_targets`), then built depth first."""
     check_targets(node, source)
-    return _build(node)
+    check_arguments(node, source)
+    return _build(node, source)
 
 
 def agent_from_yaml(path: str, **overrides: Any) -> Any:

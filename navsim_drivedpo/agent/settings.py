@@ -188,6 +188,12 @@ class AgentSettings:
         vocabulary: Any = None,
     ) -> "AgentSettings":
         """Group and validate the flat YAML keys (the agent constructor's keyword arguments)."""
+        for name, ckpt in (("checkpoint_path", checkpoint_path), ("init_checkpoint_path", init_checkpoint_path)):
+            if ckpt is not None and (not isinstance(ckpt, str) or not ckpt.strip()):
+                raise ValueError(
+                    f"{name}: {ckpt!r} is not a checkpoint path (null = no weights; an empty path would silently "
+                    "start from random weights)"
+                )
         distill = DistillationConfig(**_mapping(distillation, "distillation"))
         dpo_kw = _mapping(safety_dpo, "safety_dpo")
         dpo_kw.setdefault("distillation", distill)  # the DPO's distillation term defaults to the distillation block

@@ -6,7 +6,10 @@ from .exit_codes import OK
 
 
 def set_torch_threads(n) -> None:
-    """``torch.set_num_threads(n)`` when ``n`` is given (``--threads``); shared with ``drivedpo ablate``."""
+    """``torch.set_num_threads(n)`` when ``n`` is given (``--threads``); shared with ``drivedpo ablate``. ``n`` < 1
+    (``--threads -4``, which torch refuses with a traceback) or above 4096 is a ``ValueError`` (one line, exit 2)."""
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 4096):
+        raise ValueError(f"--threads: must be an int in [1, 4096], got {n!r}")
     if n:
         import torch
 

@@ -53,3 +53,17 @@ class OutputRefusedError(ValueError):
         self.path = path
         self.reason = reason
         super().__init__(f"{path}: {reason}")
+
+
+class ConfigFileError(ValueError):
+    """A YAML or JSON file the project reads (agent YAML, train / ablation config, two-stage mapping) is
+    malformed or outside the reader's bounds (``common.config_files``): raised with the file, the key path and
+    the reason in one line, before anything in the file is used."""
+
+    def __init__(self, path: Optional[str], key: str, reason: str):
+        self.path = path
+        self.key = key
+        self.reason = reason
+        where = f"{path}: " if path else ""
+        what = "" if key in ("", "<file>", "<document>") else f"key '{key}': "
+        super().__init__(f"{where}{what}{reason}")

@@ -18,7 +18,6 @@ the field (``reactive_all_mapping[i][2][j]``) and the reason.
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple, Union
 
@@ -72,25 +71,31 @@ def parse_mapping(raw: Any, path: str = "<mapping>") -> Mapping:
     return out
 
 
+#: bounds of a mapping file (``common.config_files``): NAVSIM's navhard split config is a few MB; 64 MiB and 8
+#: million nodes leave ten times that room while keeping a hostile file from costing more than seconds and ~1 GiB
+MAX_MAPPING_BYTES = 64 << 20
+MAX_MAPPING_NODES = 8_000_000
+#: the format needs 5 levels (document, list, triple, pairs, pair)
+MAX_MAPPING_DEPTH = 16
+
+
 def read_mapping(path: str) -> Mapping:
     """The mapping of a YAML (``*.yaml`` / ``*.yml``: NAVSIM's split config) or JSON file with a top-level
-    ``reactive_all_mapping`` list."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"--two-stage: {path} not found")
-    with open(path, encoding="utf-8") as fh:
-        text = fh.read()
-    if path.lower().endswith((".yaml", ".yml")):
-        import yaml
+    ``reactive_all_mapping`` list, read with the bounded reader (``common.config_files``: regular file, size,
+    nesting, aliases, tags and duplicate keys refused, the C YAML parser when installed)."""
+    from ..common.config_files import read_config_file
 
-        try:
-            doc = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise MappingFormatError(path, "<document>", f"not valid YAML ({str(e).splitlines()[0]})") from None
-    else:
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise MappingFormatError(path, "<document>", f"not valid JSON ({e})") from None
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--two-stage: {path} not found")
+    doc = read_config_file(
+        path,
+        what="two-stage mapping",
+        fmt="yaml" if path.lower().endswith((".yaml", ".yml")) else "json",
+        max_bytes=MAX_MAPPING_BYTES,
+        max_nodes=MAX_MAPPING_NODES,
+        max_depth=MAX_MAPPING_DEPTH,
+        error=lambda key, reason: MappingFormatError(path, key, reason),
+    )
     if not isinstance(doc, dict) or MAPPING_KEY not in doc:
         raise MappingFormatError(path, MAPPING_KEY, "missing (expected a top-level key, as in NAVSIM's split configs)")
     return parse_mapping(doc[MAPPING_KEY], path)

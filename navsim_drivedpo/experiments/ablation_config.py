@@ -56,6 +56,44 @@ def _int(name: str, v: Any, lo: int = 1) -> int:
     return int(v)
 
 
+#: upper bounds of the sizes and counts of an ablation config, with the reason for each (docs/ablation.md): a value
+#: above one is a typo or a hostile file (``suite_scenes: 1000000000000`` would build a list of 10**12 scenes), never a
+#: run; checked in ``__post_init__``, before any work
+UPPER_BOUNDS: Dict[str, Tuple[float, str]] = {
+    "suite_scenes": (200_000, "the proving ground has 2 880 scenes; NAVSIM's navtrain split has ~100 000"),
+    "pool_trajectories": (2_000_000, "k-means holds the whole pool in memory (2e6 x 40 x 3 float64 = 1.9 GB)"),
+    "anchors": (65_536, "the paper uses 8 192; every cached scene stores a row per anchor"),
+    "dpo_sample_divisor": (65_536, "K = anchors / divisor must be >= 1"),
+    "suite_seed": (2**32 - 1, "numpy seeds are 32-bit"),
+    "pool_seed": (2**32 - 1, "numpy seeds are 32-bit"),
+    "kmeans_seed": (2**32 - 1, "numpy seeds are 32-bit"),
+    "replication_suite_seed": (2**32 - 1, "numpy seeds are 32-bit"),
+    "seeds": (100, "each seed is a full training run of every variant; the protocol reports 3"),
+    "distill_epochs": (10_000, "the paper trains 30 epochs; 10 000 is a typo"),
+    "dpo_epochs": (10_000, "the paper trains 10 epochs; 10 000 is a typo"),
+    "max_start_epochs": (10_000, "as distill_epochs"),
+    "batch_size": (65_536, "one batch of 65 536 scenes' features is already several GiB"),
+    "train_eval_scenes": (200_000, "as suite_scenes"),
+    "replication_suite_scenes": (200_000, "as suite_scenes"),
+    "workers": (256, "each worker is a process with its own model and data; beyond any one machine's cores"),
+    "lr": (10.0, "AdamW diverges at once far below this (the paper: 1e-4)"),
+    "dpo_lr": (10.0, "as lr"),
+    "weight_decay": (1e3, "AdamW's decay multiplies lr; above this the weights are zeroed every step"),
+    "heading_weight": (1e6, "m/rad; 1e6 makes Sim a heading-only measure"),
+    "unified_w1": (1e6, "a weight of the log-similarity term (the paper: 0.1)"),
+    "unified_w2": (1e6, "a weight of the log-PDMS term (the paper: 1.0)"),
+    "plateau_tol": (1.0, "a PDMS difference: PDMS is in [0, 1]"),
+    "target_effect": (1.0, "a PDMS difference: PDMS is in [0, 1]"),
+}
+
+
+def _check_upper_bounds(cfg: Any) -> None:
+    for name, (hi, why) in UPPER_BOUNDS.items():
+        v = getattr(cfg, name, None)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and v > hi:
+            _fail(name, f"must be <= {hi:g} ({why}), got {v!r}")
+
+
 def _float(name: str, v: Any, lo: float = 0.0, strict: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         _fail(name, f"must be a real number, got {v!r} ({type(v).__name__})")
@@ -165,6 +203,8 @@ class AblationConfig:
         if not isinstance(self.references, bool):
             _fail("references", f"must be a bool, got {self.references!r}")
 
+        _check_upper_bounds(self)
+
     @property
     def dpo_samples(self) -> int:
         """K, anchors sampled per scene for the DPO pairs."""
@@ -210,9 +250,14 @@ class AblationConfig:
         if unknown:
             raise ValueError(f"{source}: unknown fields {unknown} (known: {sorted(known)})")
         try:
-            return AblationConfig(**d)
+            cfg = AblationConfig(**d)
         except ValueError as e:
             raise ValueError(f"{source}: {e}") from None
+        from ..agent.config_loading import check_agent_config
+
+        # the agent YAML and its overrides resolved and checked now, before the suite, vocabulary and cache work
+        check_agent_config(cfg.agent, cfg.agent_overrides, source)
+        return cfg
 
 
 def _sha(obj: Any) -> str:
@@ -249,13 +294,9 @@ def load_config(name: Optional[str], path: Optional[str] = None, **overrides: An
         raise ValueError(f"--preset: unknown '{name}' (known: {', '.join(PRESETS)})")
     d: Dict[str, Any] = dict(PRESETS[name]) if name else {}
     if path:
-        import yaml
+        from ..common.config_files import read_config_file
 
-        try:
-            with open(path) as fh:
-                y = yaml.safe_load(fh)
-        except OSError as e:
-            raise ValueError(f"{path}: cannot read ({e.strerror})") from None
+        y = read_config_file(path, what="ablation config")  # bounded: a FIFO, aliases, tags, nesting refused
         if not isinstance(y, dict):
             raise ValueError(f"{path}: expected a mapping of AblationConfig fields")
         d.update(y)

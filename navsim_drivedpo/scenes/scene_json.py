@@ -11,7 +11,6 @@ Imported scenes have no human trajectory; ``human_trajectory`` is filled from th
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from typing import Any, Dict, List
@@ -19,6 +18,7 @@ from typing import Any, Dict, List
 import numpy as np
 
 from ..common.bounded_io import read_regular_file
+from ..common.config_files import parse_json_text
 from ..common.errors import SceneFormatError
 from ..common.vehicle import (
     PACIFICA_FRONT_LENGTH,
@@ -119,18 +119,6 @@ def _array(path, value, field, width=None, min_len=1, bounds=None) -> np.ndarray
                 i = int(np.argmax(np.abs(a[:, j])))
                 raise SceneFormatError(path, f"{field}[{i}][{j}]", f"{a[i, j]} is beyond +-{lim}")
     return a
-
-
-def _check_depth(path: str, text: str) -> None:
-    """Refuse JSON nested deeper than :data:`MAX_JSON_DEPTH` before parsing it (brackets inside strings do not
-    count)."""
-    import re
-
-    stripped = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text)
-    b = np.frombuffer(stripped.encode("utf-8", "surrogatepass"), dtype=np.uint8)
-    step = np.isin(b, (ord("["), ord("{"))).astype(np.int32) - np.isin(b, (ord("]"), ord("}"))).astype(np.int32)
-    if len(step) and int(np.cumsum(step).max()) > MAX_JSON_DEPTH:
-        raise SceneFormatError(path, "<file>", f"nested more than {MAX_JSON_DEPTH} levels deep")
 
 
 def _polygon(path, p, where) -> np.ndarray:
@@ -371,14 +359,12 @@ def _read_json(path: str) -> Any:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
         raise SceneFormatError(path, "<file>", f"not UTF-8 text ({e.reason} at byte {e.start})") from None
-    _check_depth(path, text)
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise SceneFormatError(path, "<file>", f"not valid JSON (line {e.lineno}: {e.msg}; truncated?)") from None
-    except RecursionError:  # _check_depth bounds it; kept for safety
-        raise SceneFormatError(path, "<file>", "nested too deeply") from None
-    return d
+    # the one bounded JSON parser (common.config_files): nesting checked before parsing, duplicate keys refused
+    return parse_json_text(
+        text,
+        lambda key, reason: SceneFormatError(path, "<file>" if key == "<document>" else key, reason),
+        MAX_JSON_DEPTH,
+    )
 
 
 def scene_to_json_dict(m: MetricScene, lane_graph: Any = None) -> Dict[str, Any]:
