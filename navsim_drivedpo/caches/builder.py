@@ -380,6 +380,7 @@ class CacheWriter:
         self.row_bytes = 3 * int(header["num_anchors"])
         self.resumed = False
         self._lock_fh = None
+        self._intact_cache: Dict[int, bool] = {}
         if os.path.exists(out_dir) and not os.path.isdir(out_dir):
             raise CacheError(f"{out_dir}: exists and is not a directory; choose another --out")
         if (
@@ -469,8 +470,31 @@ class CacheWriter:
             return False
         if self.scene_hashes is not None and e.get(SCENE_HASHES) != self._planned_hashes(sid):
             return False
-        p = os.path.join(self.dir, e["file"])
-        return os.path.isfile(p) and os.path.getsize(p) == e["bytes"] == len(e["tokens"]) * self.row_bytes
+        return self._intact(sid)
+
+    def _intact(self, sid: int) -> bool:
+        """The recorded shard's file is there with the recorded size and sha256 (what the loader checks): a resume
+        reuses only what a reader would accept (hashed once per writer)."""
+        if sid not in self._intact_cache:
+            e = self.recorded[sid]
+            p = os.path.join(self.dir, e["file"])
+            self._intact_cache[sid] = (
+                os.path.isfile(p)
+                and os.path.getsize(p) == e["bytes"] == len(e["tokens"]) * self.row_bytes
+                and sha256_file(p) == e["sha256"]
+            )
+        return self._intact_cache[sid]
+
+    def damaged(self) -> List[int]:
+        """Recorded shards (without failures, scored on the scenes as they are) whose file is missing, of another
+        size or fails its sha256: rebuilt by this build (``cache build`` says so)."""
+        return [
+            s
+            for s, e in sorted(self.recorded.items())
+            if not e["failed"]
+            and (self.scene_hashes is None or e.get(SCENE_HASHES) == self._planned_hashes(s))
+            and not self._intact(s)
+        ]
 
     def _planned_hashes(self, sid: int) -> Optional[Dict[str, str]]:
         if self.scene_hashes is None:
@@ -517,6 +541,7 @@ class CacheWriter:
         if self.scene_hashes is not None:
             entry[SCENE_HASHES] = self._planned_hashes(sid)
         self.recorded[sid] = entry
+        self._intact_cache.pop(sid, None)
         self._write_index()  # 2) only then the index says it exists
         return entry
 
@@ -705,6 +730,8 @@ class BuildReport:
     shards_built: int = 0
     #: recorded shards rescored because a scene file changed since (or they record no scene hashes)
     shards_stale: int = 0
+    #: recorded shards rebuilt because their file was missing, truncated or failed its sha256
+    shards_damaged: int = 0
     scenes_scored: int = 0
     seconds: float = 0.0
     failed: Dict[str, str] = field(default_factory=dict)
@@ -834,6 +861,7 @@ def _build_into(
         resumed=writer.resumed,
         shards_skipped=len(plan) - len(pending),
         shards_stale=len(writer.stale()),
+        shards_damaged=len(writer.damaged()),
     )
     tasks = [(t, source.tasks[t]) for sid in pending for t in plan[sid]]
     shard_of = {t: sid for sid in pending for t in plan[sid]}

@@ -38,6 +38,9 @@ def _summary(r, verb: str) -> str:
     rate = r.anchor_scenes_per_s
     stale = getattr(r, "shards_stale", 0)
     changed = f", {stale} rescored: their scenes changed since they were scored" if stale else ""
+    damaged = getattr(r, "shards_damaged", 0)
+    if damaged:
+        changed += f", {damaged} rebuilt: missing, truncated or failing their sha256"
     s = (
         f"{verb} {r.out_dir}: {r.num_scenes} scenes x {r.num_anchors} anchors in {r.num_shards} shards "
         f"({r.shards_built} written, {r.shards_skipped} already complete{', resumed' if r.resumed else ''}{changed}), "

@@ -246,3 +246,39 @@ def test_a_fifo_as_header_or_index_never_hangs(env, tmp_path):
 
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0 and r.stdout.strip() == "ok", r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("metric_set", ["v1.1", "v2"])
+@pytest.mark.parametrize("damage", ["flipped_byte", "truncated", "deleted"])
+def test_resume_over_a_damaged_shard_rebuilds_it_byte_identical(env, tmp_path, capsys, metric_set, damage):
+    """`cache build` resumed over a shard that fails its checksum (a flipped byte: sizes unchanged), is truncated
+    or is gone rebuilds that shard and says so (was: "3 already complete" over a shard every loader refuses); the
+    result is byte-identical to an uninterrupted build (issue 23, item 3)."""
+    argv = ["cache", "build", "--anchors", env["anchors"], "--scenes", env["scenes"], "--shard-size", "2", "--quiet"]
+    argv += ["--metric-set", metric_set]
+    fresh = str(tmp_path / "fresh")
+    assert main(argv + ["--out", fresh]) == 0
+    capsys.readouterr()
+    cache = _copy(fresh, tmp_path / "cache")
+    shard = os.path.join(cache, "shards", "shard-00001.bin")
+    data = bytearray(open(shard, "rb").read())
+    if damage == "flipped_byte":
+        data[len(data) // 2] ^= 0xFF
+        open(shard, "wb").write(bytes(data))
+    elif damage == "truncated":
+        open(shard, "wb").write(bytes(data[:-3]))
+    else:
+        os.remove(shard)
+    assert verify_cache(cache) != []
+    assert main(argv + ["--out", cache]) == 0
+    out = capsys.readouterr().out
+    assert "(1 written, 2 already complete, resumed, 1 rebuilt: missing, truncated or failing their sha256" in out, out
+    assert verify_cache(cache, scenes_dir=env["scenes"]) == []
+    for f in (
+        "header.json",
+        "index.json",
+        "shards/shard-00000.bin",
+        "shards/shard-00001.bin",
+        "shards/shard-00002.bin",
+    ):
+        assert open(os.path.join(cache, f), "rb").read() == open(os.path.join(fresh, f), "rb").read(), f
