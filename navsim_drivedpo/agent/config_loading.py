@@ -192,7 +192,15 @@ def check_agent_config(agent: str, overrides: Dict[str, Any], source: str) -> No
     if not isinstance(agent, str) or not os.path.exists(agent):
         raise ValueError(f"{source}: field 'agent': agent YAML not found: {agent!r}")
     try:
-        load_agent_yaml(agent, **overrides)
+        node = load_agent_yaml(agent, **overrides)
+        for k in ("checkpoint_path", "init_checkpoint_path"):
+            v = node.get(k)
+            if v is not None and (not isinstance(v, str) or not v.strip()):
+                raise ConfigTargetError(
+                    agent,
+                    k,
+                    f"{v!r} is not a checkpoint path (null = none; an empty path would start from random weights)",
+                )
     except ConfigTargetError as e:
         top = e.key.split(".")[0].split("[")[0]
         if top in {str(k).split(".")[0] for k in overrides}:

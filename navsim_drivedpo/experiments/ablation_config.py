@@ -142,6 +142,7 @@ class AblationConfig:
     references: bool = True  # PDM-Closed and human rows on the test split (evaluate_agent)
 
     def __post_init__(self) -> None:
+        _check_upper_bounds(self)  # first: no other check (or work) sees a size beyond its bound
         if not isinstance(self.name, str) or not self.name:
             _fail("name", f"must be a non-empty string, got {self.name!r}")
         self.suite_scenes = _int("suite_scenes", self.suite_scenes, 6)
@@ -202,8 +203,6 @@ class AblationConfig:
         self.variants = [v for v in VARIANT_NAMES if v in self.variants]  # table order, no duplicates
         if not isinstance(self.references, bool):
             _fail("references", f"must be a bool, got {self.references!r}")
-
-        _check_upper_bounds(self)
 
     @property
     def dpo_samples(self) -> int:
