@@ -42,6 +42,10 @@ def _cmd_evaluate(a) -> int:
         raise ValueError("--traffic: only with --two-stage (the one-stage evaluation replays the log, as NAVSIM's)")
     a.metric_set = a.metric_set or "v1.1"
     _check_outputs(a)
+    if a.two_stage and a.strict:  # pairs the split leaves out: an error before anything runs
+        from ..evaluation.two_stage_mapping import resolve_frames
+
+        resolve_frames(a.scenes, a.two_stage, a.split, strict=True)
 
     def skip(spec, e) -> None:
         print(f"drivedpo evaluate: skipping {spec}: {e}", file=sys.stderr)
@@ -78,6 +82,12 @@ def register(sub) -> None:
     e.add_argument("--scenes", required=True, help="scene directory (manifest.json + *.scene.npz)")
     e.add_argument("--out", required=True, help="output directory: pdm_scores.csv, failures.json, summary.txt")
     e.add_argument("--split", help="only this split of the manifest (train / val / test)")
+    e.add_argument(
+        "--strict",
+        action="store_true",
+        help="with --two-stage and --split: mapping pairs without a frame in the split are an error (default: "
+        "named on stderr and in the summary, and left out)",
+    )
     e.add_argument(
         "--metric-set",
         choices=("v1.1", "v2"),

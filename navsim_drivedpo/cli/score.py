@@ -7,7 +7,13 @@ and writes every metric of their result (:data:`V2_FILE_KEYS`, docs/cli.md)."""
 
 from __future__ import annotations
 
+from .arg_types import finite_float
 from .exit_codes import OK
+
+#: the pose interval ``--interval`` accepts (s): NAVSIM's are 0.1 and 0.5 s; below 1 ms or above 10 s a candidate is
+#: no trajectory (1e-300 divided the horizon by zero)
+MIN_INTERVAL_S = 0.001
+MAX_INTERVAL_S = 10.0
 
 #: per-candidate arrays of a v2 score file, in NAVSIM v2.2's ``PDMResults`` order (EC NaN without a previous frame)
 V2_METRICS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
@@ -145,7 +151,12 @@ def register(sub) -> None:
     )
     s.add_argument("--scene", required=True, help="*.scene.npz or pdm-scene/1 JSON")
     s.add_argument("--candidates", required=True, help=".npy of shape (N, T, 3), ego rear-axle frame")
-    s.add_argument("--interval", type=float, required=True, help="seconds between poses (first pose at t = interval)")
+    s.add_argument(
+        "--interval",
+        type=finite_float(MIN_INTERVAL_S, MAX_INTERVAL_S),
+        required=True,
+        help=f"seconds between poses (first pose at t = interval), in [{MIN_INTERVAL_S}, {MAX_INTERVAL_S}]",
+    )
     s.add_argument(
         "--out",
         required=True,

@@ -21,7 +21,7 @@ def _cmd_submit(a) -> int:
                 raise ValueError("--check --two-stage MAPPING needs --scenes DIR (where the mapping's frames are)")
             from ..evaluation.submission import two_stage_tokens
 
-            expected, expected_two, _ = two_stage_tokens(a.scenes, a.two_stage, a.split)
+            expected, expected_two, _ = two_stage_tokens(a.scenes, a.two_stage, a.split, strict=a.strict)
         report = check_submission_file(a.check, expected, expected_two)
         print(report.format())
         return OK if report.ok else FAILURE
@@ -39,6 +39,10 @@ def _cmd_submit(a) -> int:
     if missing:
         raise ValueError(f"submit: missing {' '.join(missing)} (or use --check FILE / --convert FILE)")
     check_output(a.out, (a.split_tokens, a.checkpoint, a.agent, a.two_stage), force=a.force)
+    if a.two_stage and a.strict:  # pairs the split leaves out: an error before anything runs
+        from ..evaluation.submission import two_stage_tokens
+
+        two_stage_tokens(a.scenes, a.two_stage, a.split, strict=True)
     from ..evaluation.common import load_agent
 
     agent = load_agent(a.agent, a.checkpoint)
@@ -76,6 +80,12 @@ def register(sub) -> None:
     s.add_argument("--institution")
     s.add_argument("--country", help="stored under NAVSIM's key 'country / region'")
     s.add_argument("--split", help="split of the manifest to predict (e.g. test)")
+    s.add_argument(
+        "--strict",
+        action="store_true",
+        help="with --two-stage and --split: mapping pairs without a frame in the split are an error (default: "
+        "named on stderr, and left out)",
+    )
     s.add_argument(
         "--split-tokens", metavar="FILE", help="the split's full token list, one per line (overrides the scene set)"
     )

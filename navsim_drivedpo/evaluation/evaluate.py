@@ -37,6 +37,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 import traceback
 from dataclasses import asdict, dataclass
@@ -245,6 +246,7 @@ def evaluate_records(
     spec = table_spec(metric_set)
     rows: List[Dict[str, Any]] = []
     failures: List[Failure] = []
+    no_history: List[str] = []
     it: Any = entries
     if progress:
         from tqdm import tqdm
@@ -260,10 +262,30 @@ def evaluate_records(
             row.update(score_trajectory(record.metric, call_agent(agent, record), spec.metric_set))
             row["family"] = family or ""
             rows.append(row)
+            if spec.metric_set == "v2" and not has_ego_history(record.metric):
+                no_history.append(token)
         except Exception as exc:  # NAVSIM: any exception -> valid=False, the run goes on
             failures.append(Failure(token, e.path, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
             rows.append(_nan_row(token, family, spec))
-    return _table(rows, spec), failures
+    table = _table(rows, spec)
+    table.attrs["no_ego_history"] = no_history
+    return table, failures
+
+
+def has_ego_history(metric_scene: Any) -> bool:
+    """True when the scene carries the ego's past (a ``navsim_v2`` block with at least two history states): without
+    it NAVSIM v2's history comfort (HC) sees the candidate alone (HC = 1 for most candidates)."""
+    v2 = getattr(metric_scene, "v2", None)
+    return v2 is not None and len(getattr(v2, "ego_history", ())) >= 2
+
+
+def no_history_note(tokens: Sequence[str], total: int) -> str:
+    """The one line that names the scenes whose EPDMS was computed without ego history."""
+    names = ", ".join(tokens[:5]) + (" ..." if len(tokens) > 5 else "")
+    return (
+        f"EPDMS of {len(tokens)} of {total} scenes computed without ego history (no navsim_v2 block: history "
+        f"comfort sees the candidate alone): {names}"
+    )
 
 
 def _agent_name(agent: Any) -> str:
@@ -305,6 +327,11 @@ def evaluate_agent(
     text = format_summary(
         df, failures, title=f"{_agent_name(agent)} on {len(entries)} scenes" + (f" (split {split})" if split else "")
     )
+    no_history = df.attrs.get("no_ego_history") or []
+    if no_history:  # never silent: one warning per run, and the summary records it
+        note = no_history_note(no_history, len(entries))
+        print(f"warning: {note}", file=sys.stderr)
+        text += f"note: {note}\n"
     write_run_files(out_dir, df, failures, text, agent, seconds, csv_name, verbose)
     df.attrs.update(metric_set=table_spec(metric_set).metric_set)
     return df

@@ -217,6 +217,10 @@ def evaluate_two_stage(
         f"{_agent_name(agent)}: two-stage EPDMS, {len(mapping)} pairs, {n1} stage-one + {len(stage) - n1} stage-two "
         f"frames, {traffic} traffic" + (f" (split {split})" if split else "")
     )
+    if getattr(mapping, "left_out", None):  # never silent: the pairs the split left out are named in the summary
+        from .two_stage_mapping import describe_left_out
+
+        title += "\nleft out: " + describe_left_out(mapping.left_out, mapping_path, split)
     text = format_two_stage_summary(table, failures, valid, reason, title)
     write_run_files(out_dir, table, failures, text, agent, seconds, verbose=verbose)
     table.attrs.update(pseudo_closed_loop_valid=valid, fallback_reason=reason, traffic=traffic, metric_set="v2")

@@ -444,7 +444,7 @@ def create_submission(
 
 
 def two_stage_tokens(
-    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None
+    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None, strict: bool = False
 ) -> Tuple[List[str], List[str], Dict[str, Any]]:
     """(first-stage tokens, second-stage tokens, token -> SceneEntry) of a two-stage split: the pairs of the
     mapping file with a now or previous frame in ``split`` (all pairs when None), NAVSIM's ``tokens_stage_one`` /
@@ -452,7 +452,7 @@ def two_stage_tokens(
     from .two_stage_mapping import resolve_frames
 
     try:
-        _, stage, index = resolve_frames(scenes, mapping_path, split)
+        _, stage, index = resolve_frames(scenes, mapping_path, split, strict=strict)  # left-out pairs: named
     except ValueError as e:
         raise SubmissionError(str(e)) from None
     one = [t for t, s in stage.items() if s == "original"]

@@ -19,6 +19,7 @@ the field (``reactive_all_mapping[i][2][j]``) and the reason.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple, Union
 
 from ..common.errors import SceneFormatError
@@ -129,20 +130,57 @@ def stage_of_tokens(mapping: Mapping) -> Dict[str, str]:
     return stage
 
 
+class SplitMapping(dict):
+    """The mapping of a split (``{(now, previous): pairs}``) with ``left_out``: the mapping file's (now, previous)
+    pairs that have no frame in the split and were left out (empty without a split)."""
+
+    left_out: List[Tuple[str, str]]
+
+    def __init__(self, *args: Any, left_out: Sequence[Tuple[str, str]] = (), **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.left_out = list(left_out)
+
+
+#: how many left-out pairs a message names
+LEFT_OUT_LISTED = 5
+
+
+def describe_left_out(left_out: Sequence[Tuple[str, str]], mapping_path: str, split: Optional[str]) -> str:
+    """``"<n> pair(s) of <file> have no frame in split '<split>' and are left out (now tokens: a, b, ...)"``."""
+    names = ", ".join(now for now, _ in left_out[:LEFT_OUT_LISTED]) + (
+        " ..." if len(left_out) > LEFT_OUT_LISTED else ""
+    )
+    return (
+        f"{len(left_out)} pair(s) of {mapping_path} have no frame in split '{split}' and are left out of both "
+        f"stages (now tokens: {names})"
+    )
+
+
 def resolve_frames(
-    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None
-) -> Tuple[Mapping, Dict[str, str], Dict[str, Any]]:
+    scenes: Union[str, Sequence[str]], mapping_path: str, split: Optional[str] = None, strict: bool = False
+) -> Tuple[SplitMapping, Dict[str, str], Dict[str, Any]]:
     """(mapping, ``{token: "original" | "synthetic"}``, ``{token: SceneEntry}``) of a two-stage split: the pairs
     of ``mapping_path`` with a now or previous frame in ``split`` of ``scenes`` (all pairs when None; NAVSIM
     keeps those in its scene filter), every frame of them looked up in ``scenes`` including a two-stage suite's
-    extra frames. ValueError when no pair is left or a frame has no scene file (before anything runs)."""
+    extra frames. ValueError when no pair is left or a frame has no scene file (before anything runs).
+
+    Pairs the split leaves out are never dropped silently: they are named (count and first now tokens) in one
+    ``warning:`` line on stderr and kept in ``mapping.left_out`` (the evaluation's summary names them too);
+    with ``strict`` they are a ``ValueError``."""
     from .common import select_scenes
 
-    mapping = read_mapping(mapping_path)
+    full = read_mapping(mapping_path)
+    mapping = SplitMapping(full)
     if split is not None:
-        mapping = restrict_mapping(mapping, [e.token for e in select_scenes(scenes, split)])
+        kept = restrict_mapping(full, [e.token for e in select_scenes(scenes, split)])
+        mapping = SplitMapping(kept, left_out=[k for k in full if k not in kept])
     if not mapping:
         raise ValueError(f"--two-stage: no pair of {mapping_path} has a frame in split '{split}' of {scenes}")
+    if mapping.left_out:
+        msg = describe_left_out(mapping.left_out, mapping_path, split)
+        if strict:
+            raise ValueError(f"--two-stage (--strict): {msg}")
+        print(f"warning: --two-stage: {msg} (--strict makes this an error)", file=sys.stderr)
     stage = stage_of_tokens(mapping)
     index: Dict[str, Any] = {}
     for e in select_scenes(scenes, include_two_stage=True):

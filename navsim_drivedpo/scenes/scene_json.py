@@ -263,10 +263,19 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         parsed.append([_tracked_object(path, o, f"tracked_objects.frames[{f}][{k}].") for k, o in enumerate(frame)])
     sel = [parsed[j * step] for j in range(11)]
     tl = _get(path, d, "traffic_lights", dict, "", optional=True, default={})
-    _get(path, tl, "interval_s", float, "traffic_lights.", optional=True)
+    tl_int = _get(path, tl, "interval_s", float, "traffic_lights.", optional=True, default=0.1)
+    # one list per 10 Hz step (0.1 s) or per 2 Hz step (0.5 s, NAVSIM's native rate: held for the 5 steps of its
+    # half second, as the v2 scorer reads lights at 5 * floor(t / 5)); any other rate is refused, never misread
+    hold = next((h for h, rate in ((1, 0.1), (5, 0.5)) if abs(tl_int - rate) < 1e-9), None)
+    if hold is None:
+        raise SceneFormatError(
+            path,
+            "traffic_lights.interval_s",
+            f"{tl_int} s: must be 0.1 (one list per 10 Hz step) or 0.5 (one per 2 Hz step, held for its half second)",
+        )
     red = _get(path, tl, "red_lane_connector_ids", list, "traffic_lights.", optional=True, default=None) or []
     red = [_str_list(path, x, f"traffic_lights.red_lane_connector_ids[{k}]") for k, x in enumerate(red)]
-    red_steps = [list(red[k]) if k < len(red) else [] for k in range(NUM_OBS_STEPS)]
+    red_steps = [list(red[k // hold]) if k // hold < len(red) else [] for k in range(NUM_OBS_STEPS)]
     rt = _get(path, d, "reference_trajectory", dict, "")
     r_int = _get(path, rt, "interval_s", float, "reference_trajectory.")
     if abs(r_int - 0.1) > 1e-12:
