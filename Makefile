@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DEMO_OUT ?= demo_output
 
-.PHONY: venv demo lint test test-navsim-env bench clean
+.PHONY: venv demo lint test test-all test-navsim-env bench clean
 
 venv: $(STAMP)
 
@@ -26,8 +26,15 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# `make test`: the fast lane (every test not marked `slow`, about a minute on 2 cores); `make test-all`: the whole
+# suite, slow tests included (training, ablation and demo runs, full-vocabulary parity). CI (.ci/run) runs both.
+PYTEST_DURATIONS ?= --durations=25
+
 test: $(STAMP) lint
-	$(PY) -m pytest tests
+	$(PY) -m pytest tests -m "not slow" $(PYTEST_DURATIONS)
+
+test-all: $(STAMP) lint
+	$(PY) -m pytest tests $(PYTEST_DURATIONS)
 
 # NAVSIM v1.1's official environment (Python 3.9, torch 2.0.1, numpy 1.23.4, its requirements, NAVSIM and
 # nuplan-devkit installed from checkouts), built from the package index under NAVSIM_ENV (outside the checkout),
