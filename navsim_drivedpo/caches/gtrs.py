@@ -84,8 +84,10 @@ def restricted_load(path: str) -> Any:
     raw = read_regular_file(path, MAX_PICKLE_BYTES, lambda reason: UnsafePickleError(f"{path}: {reason}"))
     try:
         return RestrictedUnpickler(io.BytesIO(raw), path).load()
-    except UnsafePickleError:
-        raise
+    except UnsafePickleError as e:  # (the memory-bomb refusals of the opcode scan name no file: name it here)
+        if str(e).startswith(f"{path}: "):
+            raise
+        raise UnsafePickleError(f"{path}: {e}") from None
     except Exception as e:  # truncated / not a pickle
         raise CacheError(f"{path}: not a readable score pickle ({type(e).__name__}: {e})") from None
 

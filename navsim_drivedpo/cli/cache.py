@@ -99,6 +99,15 @@ def _cmd_export(a) -> int:
     from ..common.outputs import check_output
 
     check_output(a.out, (a.dir,), force=a.force)
+    import os
+
+    from ..common.errors import OutputRefusedError
+
+    if os.path.realpath(a.out).startswith(os.path.realpath(a.dir) + os.sep):
+        raise OutputRefusedError(
+            a.out,
+            f"inside the cache folder {a.dir} (verify and the loader check its files): write the pickle elsewhere",
+        )
     n = export_gtrs(a.dir, a.out, dtype=a.dtype)
     print(f"cache export-gtrs: {n} tokens -> {a.out}")
     return OK

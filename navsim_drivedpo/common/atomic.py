@@ -87,9 +87,12 @@ def atomic_open(path: str, mode: str = "wb") -> Iterator[IO]:
             os.fsync(fh.fileno())
         os.chmod(tmp, file_mode())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None and e.errno is not None:
+            # a write / fsync failure (a real disk full: ENOSPC) carries no path: name the file being written
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), path) from None
         raise
     fsync_dir(d)
 

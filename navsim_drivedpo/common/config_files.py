@@ -86,16 +86,32 @@ def _join(path: str, key: Any) -> str:
 
 
 class _Frame:
-    __slots__ = ("obj", "path", "key", "anchor", "start", "merges", "line")
+    """A mapping or sequence being built; its key path is computed only for a message (``path``)."""
 
-    def __init__(self, obj, path, anchor, start, line):
+    __slots__ = ("obj", "is_map", "parent", "slot", "key", "anchor", "start", "merges", "line")
+
+    def __init__(self, obj, parent, slot, anchor, start, line):
         self.obj = obj
-        self.path = path
+        self.is_map = isinstance(obj, dict)
+        self.parent = parent
+        self.slot = slot  # the key or index of this node in its parent
         self.key = _NO_KEY
         self.anchor = anchor
         self.start = start
         self.merges: Optional[List[dict]] = None
         self.line = line
+
+    @property
+    def path(self) -> str:
+        if self.parent is None:
+            return ""
+        return _slot_path(self.parent, self.slot)
+
+
+def _slot_path(parent: "_Frame", slot: Any) -> str:
+    if not parent.is_map:
+        return f"{parent.path}[{slot}]"
+    return _join(parent.path, "<<" if slot is _MERGE else slot)
 
 
 def parse_yaml_text(
@@ -108,25 +124,18 @@ def parse_yaml_text(
 
     loader_cls = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     resolver = yaml.resolver.Resolver()
+    implicit_first = resolver.yaml_implicit_resolvers  # first character -> resolvers ("" for the empty scalar)
+    shortcut = None not in implicit_first  # (a resolver for any first character: every plain scalar is resolved)
     constructor = yaml.constructor.SafeConstructor()
     scalar_constructors = yaml.constructor.SafeConstructor.yaml_constructors
-
-    def scalar(e, where: str) -> Any:
-        tag = e.tag
-        if tag is None or tag == "!":
-            tag = resolver.resolve(yaml.ScalarNode, e.value, e.implicit)
-        elif tag not in _SAFE_SCALAR_TAGS:
-            raise error(
-                where, f"line {e.start_mark.line + 1}: tag {_tag_name(e.tag)!r} is not read (config files are data)"
-            )
-        if tag == _TAG + "str":
-            return e.value
-        if tag == _MERGE_TAG:
-            return _MERGE
-        try:
-            return scalar_constructors[tag](constructor, yaml.ScalarNode(tag, e.value, style=e.style))
-        except (yaml.YAMLError, ValueError, TypeError, OverflowError) as x:
-            raise error(where, f"line {e.start_mark.line + 1}: bad {tag[len(_TAG) :]} {e.value!r} ({x})") from None
+    str_tag = _TAG + "str"
+    MappingStart, SequenceStart, ScalarEv, AliasEv = (
+        ev.MappingStartEvent,
+        ev.SequenceStartEvent,
+        ev.ScalarEvent,
+        ev.AliasEvent,
+    )
+    CollectionEnd, DocumentStart = (ev.MappingEndEvent, ev.SequenceEndEvent), ev.DocumentStartEvent
 
     loader = loader_cls(text)
     stack: List[_Frame] = []
@@ -135,13 +144,36 @@ def parse_yaml_text(
     documents = 0
     root: Any = None
 
-    def child_path() -> str:
+    def child_path() -> str:  # the key path of the node the next event builds (only for messages)
         if not stack:
-            return ""
+            return "<document>"
         top = stack[-1]
-        if isinstance(top.obj, list):
-            return f"{top.path}[{len(top.obj)}]"
-        return top.path if top.key is _NO_KEY else _join(top.path, "<<" if top.key is _MERGE else top.key)
+        if not top.is_map:
+            return _slot_path(top, len(top.obj))
+        return top.path if top.key is _NO_KEY else _slot_path(top, top.key)
+
+    def scalar(e) -> Any:
+        tag = e.tag
+        if tag is None or tag == "!":
+            value = e.value
+            if not e.implicit[0] or (shortcut and value and value[0] not in implicit_first):
+                return value  # quoted, or a plain scalar no implicit type starts with: a string
+            tag = resolver.resolve(yaml.ScalarNode, value, e.implicit)
+        elif tag not in _SAFE_SCALAR_TAGS:
+            raise error(
+                child_path(),
+                f"line {e.start_mark.line + 1}: tag {_tag_name(e.tag)!r} is not read (config files are data)",
+            )
+        if tag == str_tag:
+            return e.value
+        if tag == _MERGE_TAG:
+            return _MERGE
+        try:
+            return scalar_constructors[tag](constructor, yaml.ScalarNode(tag, e.value, style=e.style))
+        except (yaml.YAMLError, ValueError, TypeError, OverflowError) as x:
+            raise error(
+                child_path(), f"line {e.start_mark.line + 1}: bad {tag[len(_TAG) :]} {e.value!r} ({x})"
+            ) from None
 
     def attach(value: Any, line: int) -> None:
         nonlocal root
@@ -149,7 +181,7 @@ def parse_yaml_text(
             root = value
             return
         top = stack[-1]
-        if isinstance(top.obj, list):
+        if not top.is_map:
             top.obj.append(value)
             return
         if top.key is _NO_KEY:  # value is a key
@@ -171,38 +203,39 @@ def parse_yaml_text(
             top.obj[top.key] = value
         top.key = _NO_KEY
 
-    def count(n: int, where: str, line: int) -> None:
-        nonlocal nodes
-        nodes += n
-        if nodes > max_nodes:
-            raise error(
-                where or "<document>",
-                f"line {line}: more than {max_nodes} nodes (aliases count as the nodes they repeat)",
-            )
+    def too_many(line: int) -> Exception:
+        return error(child_path(), f"line {line}: more than {max_nodes} nodes (aliases count as the nodes they repeat)")
 
     try:
         while loader.check_event():
             e = loader.get_event()
-            line = e.start_mark.line + 1 if e.start_mark is not None else 0
-            if isinstance(e, ev.DocumentStartEvent):
-                documents += 1
-                if documents > 1:
-                    raise error("<document>", f"line {line}: more than one YAML document")
-            elif isinstance(e, (ev.MappingStartEvent, ev.SequenceStartEvent)):
-                where = child_path()
-                is_map = isinstance(e, ev.MappingStartEvent)
+            cls = type(e)
+            if cls is ScalarEv:
+                nodes += 1
+                if nodes > max_nodes:
+                    raise too_many(e.start_mark.line + 1)
+                value = scalar(e)
+                if e.anchor is not None:
+                    anchors[e.anchor] = (value, 1)
+                attach(value, e.start_mark.line + 1)
+            elif cls is MappingStart or cls is SequenceStart:
+                line = e.start_mark.line + 1
+                is_map = cls is MappingStart
                 if e.tag is not None and e.tag != "!" and e.tag != (_MAP_TAG if is_map else _SEQ_TAG):
                     raise error(
-                        where or "<document>",
-                        f"line {line}: tag {_tag_name(e.tag)!r} is not read (config files are data)",
+                        child_path(), f"line {line}: tag {_tag_name(e.tag)!r} is not read (config files are data)"
                     )
-                if stack and isinstance(stack[-1].obj, dict) and stack[-1].key is _NO_KEY:
-                    raise error(_join(stack[-1].path, "<key>"), f"line {line}: a mapping key must be a scalar")
+                parent = stack[-1] if stack else None
+                if parent is not None and parent.is_map and parent.key is _NO_KEY:
+                    raise error(_join(parent.path, "<key>"), f"line {line}: a mapping key must be a scalar")
                 if len(stack) >= max_depth:
-                    raise error(where or "<document>", f"line {line}: nested more than {max_depth} levels deep")
-                count(1, where, line)
-                stack.append(_Frame({} if is_map else [], where, e.anchor, nodes, line))
-            elif isinstance(e, (ev.MappingEndEvent, ev.SequenceEndEvent)):
+                    raise error(child_path(), f"line {line}: nested more than {max_depth} levels deep")
+                nodes += 1
+                if nodes > max_nodes:
+                    raise too_many(line)
+                slot = None if parent is None else (parent.key if parent.is_map else len(parent.obj))
+                stack.append(_Frame({} if is_map else [], parent, slot, e.anchor, nodes, line))
+            elif cls in CollectionEnd:
                 f = stack.pop()
                 obj = f.obj
                 if f.merges:
@@ -214,20 +247,19 @@ def parse_yaml_text(
                 if f.anchor is not None:
                     anchors[f.anchor] = (obj, nodes - f.start + 1)
                 attach(obj, f.line)
-            elif isinstance(e, ev.ScalarEvent):
-                where = child_path()
-                count(1, where, line)
-                value = scalar(e, where)
-                if e.anchor is not None:
-                    anchors[e.anchor] = (value, 1)
-                attach(value, line)
-            elif isinstance(e, ev.AliasEvent):
-                where = child_path()
+            elif cls is AliasEv:
+                line = e.start_mark.line + 1
                 if e.anchor not in anchors:
-                    raise error(where or "<document>", f"line {line}: alias *{e.anchor} of an unknown or open anchor")
+                    raise error(child_path(), f"line {line}: alias *{e.anchor} of an unknown or open anchor")
                 value, size = anchors[e.anchor]
-                count(size, where, line)
+                nodes += size
+                if nodes > max_nodes:
+                    raise too_many(line)
                 attach(value, line)
+            elif cls is DocumentStart:
+                documents += 1
+                if documents > 1:
+                    raise error("<document>", f"line {e.start_mark.line + 1}: more than one YAML document")
     except yaml.YAMLError as x:
         mark = getattr(x, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""

@@ -22,6 +22,7 @@ import numpy as np
 from ..common import dataclasses as nd
 from ..common.atomic import atomic_open
 from ..common.bounded_io import check_npy_header, read_regular_file
+from ..common.config_files import parse_json_text
 from ..common.errors import SceneFormatError
 from .lane_graph import LaneGraph
 from .limits import MAX_ACCEL, MAX_COORD, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
@@ -458,7 +459,10 @@ def _validate(path: Optional[str], header: Dict[str, Any], arrays: Dict[str, np.
                 raise SceneFormatError(path, f"scene.{k}[{i}]", f"{len(s[k][i])} entries for {n} boxes")
     for i in _hfield(path, s, "lidar_frames", list, "scene."):
         _need(path, arrays, f"lidar_{i}", "f", (6, None))
-    for i, name in _hfield(path, s, "cameras", list, "scene."):
+    for c, entry in enumerate(_hfield(path, s, "cameras", list, "scene.")):
+        if not isinstance(entry, list) or len(entry) != 2:
+            raise SceneFormatError(path, f"scene.cameras[{c}]", f"expected [frame index, camera name], got {entry!r}")
+        i, name = entry
         _need(path, arrays, f"cam_{i}_{name}_image", "u", (None, None, 3))
         _need(path, arrays, f"cam_{i}_{name}_sensor2lidar_rotation", "f", (3, 3))
         _need(path, arrays, f"cam_{i}_{name}_sensor2lidar_translation", "f", (3,))
@@ -626,9 +630,13 @@ def load_scene(path: str, with_sensors: bool = True) -> SceneRecord:
     if "header" not in arrays:
         raise SceneFormatError(path, "header", "missing (not a drivedpo scene file)")
     try:
-        header = json.loads(arrays.pop("header").tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        text = arrays.pop("header").tobytes().decode("utf-8")
+    except UnicodeDecodeError as e:
         raise SceneFormatError(path, "header", f"not valid JSON ({e})") from None
+    # the one bounded JSON parser (common.config_files): nesting checked before parsing, duplicate keys refused
+    header = parse_json_text(
+        text, lambda key, reason: SceneFormatError(path, "header" if key == "<document>" else f"header.{key}", reason)
+    )
     if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
         raise SceneFormatError(
             path,
@@ -643,10 +651,17 @@ def load_scene(path: str, with_sensors: bool = True) -> SceneRecord:
         )
     _validate(path, header, arrays)
     _check_members(path, header, arrays)
-    metric = _unpack_metric(header["metric"], arrays)
-    scene = _unpack_scene(header["scene"], arrays) if (with_sensors and header.get("scene") is not None) else None
-    lg = header.get("lane_graph")
-    return SceneRecord(metric, scene, _unpack_lane_graph(lg, arrays) if lg is not None else None)
+    try:
+        metric = _unpack_metric(header["metric"], arrays)
+        scene = _unpack_scene(header["scene"], arrays) if (with_sensors and header.get("scene") is not None) else None
+        lg = header.get("lane_graph")
+        graph = _unpack_lane_graph(lg, arrays) if lg is not None else None
+    except SceneFormatError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError) as e:  # a header that passed _validate
+        # but does not hold what it names (e.g. a pose of two values: "not enough values to unpack"): name the file
+        raise SceneFormatError(path, "header", f"malformed ({type(e).__name__}: {e})") from None
+    return SceneRecord(metric, scene, graph)
 
 
 def list_scene_files(directory: str, include_two_stage: bool = False) -> List[str]:
