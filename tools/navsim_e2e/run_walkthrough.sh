@@ -4,17 +4,17 @@
 # without a GPU, the trainer's accelerator / epochs differ), plus `drivedpo cache build` / `cache verify`.
 # Each step's command, exit code, wall time and printed PDMS go to $E2E_ROOT/walkthrough.md, its output to
 # $E2E_ROOT/logs/. Usage (see README.md beside this file):
-#   NAVSIM_DEVKIT_ROOT=/work/navsim_ref/navsim NUPLAN_DEVKIT_ROOT=/work/navsim_ref/nuplan-devkit \
-#   VENV=/work/navsim_ref/venv E2E_ROOT=/work/navsim_e2e bash tools/navsim_e2e/run_walkthrough.sh
+#   NAVSIM_DEVKIT_ROOT=$REF/navsim NUPLAN_DEVKIT_ROOT=$REF/nuplan-devkit VENV=$REF/venv E2E_ROOT=$OUT \
+#   VOCAB_SRC=$DATA/navtrain_vocab_8192.npy bash tools/navsim_e2e/run_walkthrough.sh
 set -u
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 : "${NAVSIM_DEVKIT_ROOT:?a COPY of NAVSIM v1.1 (the folder holding navsim/)}"
 : "${NUPLAN_DEVKIT_ROOT:?nuplan-devkit (the folder holding nuplan/)}"
 : "${VENV:?the environment with the requirements of NAVSIM, the package and drivedpo}"
-E2E_ROOT="${E2E_ROOT:-/work/navsim_e2e}"
-VOCAB_SRC="${VOCAB_SRC:-$HERE/../../../shared/data/navtrain_vocab_8192.npy}"
-# no GPU here: NAVSIM's trainer defaults to accelerator=gpu (strategy ddp, precision 16-mixed -> Lightning uses
-# bf16-mixed on CPU); tiny epochs
+: "${E2E_ROOT:?a folder for the dataset, the outputs of NAVSIM and the logs (outside the checkout)}"
+: "${VOCAB_SRC:?the 8192-anchor vocabulary navtrain_vocab_8192.npy (GTRS traj_final/8192.npy, see docs/navsim.md)}"
+# on a machine without a GPU: NAVSIM's trainer defaults to accelerator=gpu (strategy ddp, precision 16-mixed ->
+# Lightning uses bf16-mixed on the CPU); tiny epochs
 TRAIN_EXTRA="${TRAIN_EXTRA:-trainer.params.max_epochs=1 trainer.params.accelerator=cpu}"
 
 export NAVSIM_DEVKIT_ROOT
@@ -53,7 +53,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*\|split_tokens: [0-9]* tokens[^>]*\|^OK: .*\|^INVALID: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
@@ -106,6 +106,10 @@ step 6_submission 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_create_
     agent.vocabulary_path=$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
     team_name=TEAM authors=AUTHORS email=EMAIL institution=INSTITUTION country=COUNTRY \
     "agent.checkpoint_path='"'$CK2'"'"'
+# the split's token list from NAVSIM's SceneLoader, and our check of the submission against it
+step 6_split_tokens "python $HERE/split_tokens.py e2e_tiny_test --out \$NAVSIM_EXP_ROOT/e2e_tiny_test_tokens.txt"
+SUB=$(ls -t "$NAVSIM_EXP_ROOT"/drivedpo_submission/*/submission.pkl 2>/dev/null | head -1)
+step 6_submit_check "drivedpo submit --check $SUB --split-tokens \$NAVSIM_EXP_ROOT/e2e_tiny_test_tokens.txt"
 # what the submission holds (a pickle this run's step 6 wrote)
 step 6_submission_check 'python -c "
 import glob, pickle, sys
