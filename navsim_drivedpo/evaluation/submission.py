@@ -148,6 +148,21 @@ def _check_trajectory(token: str, traj: Any, report: CheckReport) -> None:
     if not np.all(np.isfinite(poses)):
         bad = np.argwhere(~np.isfinite(poses))[0]
         report.problems.append(f"{token}: non-finite pose value (NaN/inf) at pose {int(bad[0])}, column {int(bad[1])}")
+        return
+    over = np.abs(poses.astype(np.float64)) > np.array([MAX_POSE_XY_M, MAX_POSE_XY_M, MAX_POSE_HEADING_RAD])
+    if over.any():
+        i, j = (int(v) for v in np.argwhere(over)[0])
+        lim = MAX_POSE_HEADING_RAD if j == 2 else MAX_POSE_XY_M
+        report.problems.append(
+            f"{token}: pose {i}, column {j} is {float(poses[i, j]):g}, beyond +-{lim:g} "
+            f"({'rad' if j == 2 else 'm from the ego: no trajectory of a few seconds gets there'})"
+        )
+
+
+#: bounds of a submitted pose (ego frame): x / y within 100 km of the ego (4 s at the scene limit of 1000 m/s is
+#: 4 km), heading within the scene format's heading bound (``scenes.limits.MAX_HEADING``, 1e4 rad)
+MAX_POSE_XY_M = 1e5
+MAX_POSE_HEADING_RAD = 1e4
 
 
 def check_predictions(
