@@ -16,7 +16,12 @@ def _cmd_ablate(a) -> int:
     set_torch_threads(a.threads)
     variants = [v for v in a.variants.split(",") if v] if a.variants else None
     cfg = load_config(a.preset, a.config, seeds=a.seeds, workers=a.workers, variants=variants)
-    run_ablation(cfg, a.out)
+    if cfg.protocol == "converged":
+        from ..experiments.converged import run_converged
+
+        run_converged(cfg, a.out)
+    else:
+        run_ablation(cfg, a.out)
     return OK
 
 
@@ -30,7 +35,8 @@ def register(sub) -> None:
         "--preset",
         choices=sorted(PRESETS),
         default="proving-ground",
-        help="named configuration (docs/ablation.md); tiny = the whole protocol in < 1 min",
+        help="named configuration (docs/ablation.md); tiny = the whole protocol in < 1 min; dpo-converged = Safety "
+        "DPO after converged distillation (tiny-converged: the same on the tiny suite)",
     )
     b.add_argument("--config", default=None, help="YAML mapping of AblationConfig fields applied over the preset")
     b.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")

@@ -295,11 +295,11 @@ def load_features(out: str, split: str):
     return _DATASETS[key]
 
 
-def _train_dataset(out: str):
-    """The train split as the trainer's ``SceneDataset`` (items are views of the stacked tensors)."""
+def _train_dataset(out: str, split: str = "train"):
+    """A split (default train) as the trainer's ``SceneDataset`` (items are views of the stacked tensors)."""
     from ..training.trainer import SceneDataset
 
-    tokens, feats, targs = load_features(out, "train")
+    tokens, feats, targs = load_features(out, split)
     ds = SceneDataset.__new__(SceneDataset)
     ds.files, ds.tokens = [], list(tokens)
     ds.items = [({k: v[i] for k, v in feats.items()}, {k: v[i] for k, v in targs.items()}) for i in range(len(tokens))]
@@ -398,17 +398,23 @@ def _dpo_diagnostics(path: str) -> Dict[str, Any]:
 
 
 def evaluate_run(
-    agent, out: str, split: str, max_scenes: Optional[int] = None, batch: int = 64
+    agent,
+    out: str,
+    split: str,
+    max_scenes: Optional[int] = None,
+    batch: int = 64,
+    families: Optional[Dict[str, str]] = None,
 ) -> Tuple[Dict[str, Any], List[Dict]]:
     """The agent's selected anchor on every scene of ``split`` (features from ``out/features``); its PDM
-    sub-scores are that anchor's cache row. Returns ({'all': metrics, family: metrics}, per-scene rows)."""
+    sub-scores are that anchor's cache row. ``families``: {token: family} of the split's scenes (default: the
+    suite manifest ``out/scenes``). Returns ({'all': metrics, family: metrics}, per-scene rows)."""
     import torch
 
     tokens, feats, targs = load_features(out, split)
     idx = np.arange(len(tokens))
     if max_scenes is not None and max_scenes < len(tokens):
         idx = np.unique(np.linspace(0, len(tokens) - 1, max_scenes).round().astype(int))  # fixed, spread subset
-    fam = {e["token"]: e["family"] for e in _manifest(os.path.join(out, "scenes"))}
+    fam = families or {e["token"]: e["family"] for e in _manifest(os.path.join(out, "scenes"))}
     agent.eval()
     rows = []
     with torch.no_grad():
@@ -442,17 +448,36 @@ def _aggregate(rows: List[Dict]) -> Dict[str, Any]:
     }
 
 
-def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dict[str, Any]:
-    """Train (or resume) one (variant, seed) run, evaluate it, write its result.json atomically."""
+def _run_job(
+    out: str,
+    cfg_dict: Dict[str, Any],
+    variant: str,
+    seed: int,
+    run_name: Optional[str] = None,
+    init_policy: Optional[str] = None,
+    base_epochs: Optional[int] = None,
+    fingerprint: Optional[str] = None,
+    extra_splits: Optional[Dict[str, Dict[str, str]]] = None,
+    diagnostics: bool = False,
+) -> Dict[str, Any]:
+    """Train (or resume) one (variant, seed) run, evaluate it, write its result.json atomically.
+
+    The ``dpo-converged`` protocol (experiments/converged.py) chains second stages: ``run_name`` (folder, default
+    ``variant``), ``init_policy`` (the second stage's start, default the seed's ``unified`` policy; path relative
+    to ``out``), ``base_epochs`` (distillation epochs behind that start), ``fingerprint`` (default the
+    configuration's run fingerprint), ``extra_splits`` ({split: {token: family}}: further feature splits scored
+    like test) and ``diagnostics`` (sharpness and Safety DPO pair statistics of the final policy on val,
+    training/pair_diagnostics.py)."""
     import torch
 
     from ..agent.config_loading import agent_from_yaml
     from ..training.trainer import StageConfig, TrainConfig, train_stage
 
     cfg = AblationConfig(**{k: v for k, v in cfg_dict.items() if k != "dpo_samples"})
-    fp = cfg.run_fingerprint()
-    rdir = _run_dir(out, variant, seed)
-    if run_complete(out, variant, seed, fp):
+    fp = fingerprint or cfg.run_fingerprint()
+    name = run_name or variant
+    rdir = _run_dir(out, name, seed)
+    if run_complete(out, name, seed, fp):
         return _read_json(os.path.join(rdir, RESULT))
     stamp = os.path.join(rdir, "fingerprint.txt")
     if os.path.exists(rdir) and (not os.path.exists(stamp) or open(stamp).read().strip() != fp):
@@ -470,7 +495,7 @@ def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dic
         lr=cfg.dpo_lr,
         weight_decay=cfg.weight_decay,
         scheduler=cfg.scheduler,
-        init_from=os.path.join(unified, "distill", "policy.pt"),
+        init_from=os.path.join(out, init_policy) if init_policy else os.path.join(unified, "distill", "policy.pt"),
         freeze_batchnorm=True,
     )
     first = StageConfig(epochs=cfg.distill_epochs, lr=cfg.lr, weight_decay=cfg.weight_decay, scheduler=cfg.scheduler)
@@ -486,21 +511,37 @@ def _run_job(out: str, cfg_dict: Dict[str, Any], variant: str, seed: int) -> Dic
         distill=second if variant == "control" else first,
         dpo=second,
     )
-    policy = train_stage(tc, stage, resume=True, dataset=_train_dataset(out), loss_override=loss_override)
+    # the DPO stage's held-out pairs are built from the val features already computed (not from the scene files)
+    heldout = _train_dataset(out, "val") if stage == "dpo" else None
+    policy = train_stage(
+        tc, stage, resume=True, dataset=_train_dataset(out), loss_override=loss_override, heldout_dataset=heldout
+    )
     t_train = time.perf_counter() - t0
     agent = agent_from_yaml(cfg.agent, loss="score" if variant == "score" else "distill", checkpoint_path=policy, **ov)
     agent.initialize()
     res: Dict[str, Any] = {"variant": variant, "seed": seed, "fingerprint": fp, "policy": os.path.relpath(policy, out)}
-    for split in SPLITS:
-        metrics, rows = evaluate_run(agent, out, split, cfg.train_eval_scenes if split == "train" else None)
+    if init_policy:
+        res["init_policy"] = init_policy
+    extra = extra_splits or {}
+    for split in (*SPLITS, *extra):
+        max_scenes = cfg.train_eval_scenes if split == "train" else None
+        metrics, rows = evaluate_run(agent, out, split, max_scenes, families=extra.get(split))
         res[split] = metrics
         import pandas as pd
 
         atomic_write_text(os.path.join(rdir, f"scores_{split}.csv"), pd.DataFrame(rows).to_csv(index=False))
+    if diagnostics and variant != "score":
+        from ..training.pair_diagnostics import agent_pair_diagnostics
+
+        _, vf, vt = load_features(out, "val")
+        res["diagnostics"] = {"val": agent_pair_diagnostics(agent, vf, vt, cfg.dpo_samples, seed)}
     log = os.path.join(rdir, loss_override or stage, "metrics.jsonl")
     own = _epochs_in_log(log)
     second_stage = variant in FROM_UNIFIED
-    base = _epochs_in_log(os.path.join(unified, "distill", "metrics.jsonl")) if second_stage else 0
+    if base_epochs is not None:
+        base = base_epochs
+    else:
+        base = _epochs_in_log(os.path.join(unified, "distill", "metrics.jsonl")) if second_stage else 0
     dc = agent.distillation_config
     res.update(
         epochs={
@@ -639,6 +680,23 @@ def run_ablation(cfg: AblationConfig, out: str) -> "object":
 
 def _run_ablation(cfg: AblationConfig, out: str) -> "object":
     t_all = time.perf_counter()
+    timings = _read_json(os.path.join(out, "timings.json")) or {}
+    vocab = prepare_data(cfg, out, timings)
+    _log(f"5/6 runs: {len(cfg.variants)} variants x {cfg.seeds} seeds, {cfg.workers} processes")
+    t = time.perf_counter()
+    results, refs = _run_all(cfg, out)
+    if time.perf_counter() - t > 5.0:
+        timings["runs"] = time.perf_counter() - t
+    _log("6/6 tables")
+    timings["total_this_invocation"] = time.perf_counter() - t_all
+    atomic_write_json(os.path.join(out, "timings.json"), timings, indent=1)
+    df = write_tables(cfg, out, results, refs, vocab, timings)
+    return df
+
+
+def prepare_data(cfg: AblationConfig, out: str, timings: Dict[str, float]) -> str:
+    """Steps 1-4 (suite, vocabulary, cache, features) into ``out``, each skipped when done; the seconds of the
+    steps run now go to ``timings`` (and ``out/timings.json``). Returns the vocabulary path."""
     os.makedirs(out, exist_ok=True)
     meta_path = os.path.join(out, "data.json")
     meta = _read_json(meta_path)
@@ -648,7 +706,6 @@ def _run_ablation(cfg: AblationConfig, out: str) -> "object":
             f"anchors differ); use a new --out"
         )
     atomic_write_json(meta_path, {"data_fingerprint": cfg.data_fingerprint(), "config": cfg.to_dict()}, indent=1)
-    timings = _read_json(os.path.join(out, "timings.json")) or {}
     scenes = os.path.join(out, "scenes")
 
     def timed(name, fn, *a):
@@ -668,16 +725,7 @@ def _run_ablation(cfg: AblationConfig, out: str) -> "object":
     cache, _ = timed("cache", _cache, cfg, out, scenes, vocab)
     _log(f"4/6 features ({', '.join(SPLITS)})")
     timed("features", _features, cfg, out, scenes, vocab, cache)
-    _log(f"5/6 runs: {len(cfg.variants)} variants x {cfg.seeds} seeds, {cfg.workers} processes")
-    t = time.perf_counter()
-    results, refs = _run_all(cfg, out)
-    if time.perf_counter() - t > 5.0:
-        timings["runs"] = time.perf_counter() - t
-    _log("6/6 tables")
-    timings["total_this_invocation"] = time.perf_counter() - t_all
-    atomic_write_json(os.path.join(out, "timings.json"), timings, indent=1)
-    df = write_tables(cfg, out, results, refs, vocab, timings)
-    return df
+    return vocab
 
 
 def _vocab_stats(out: str, vocab_path: str) -> Dict[str, Dict[str, float]]:

@@ -40,6 +40,11 @@ SUPPLEMENTARY_VARIANTS = ("unified_xyth", "dpo_mode")
 DEFAULT_VARIANTS = tuple(v for v in VARIANT_NAMES if v not in SUPPLEMENTARY_VARIANTS)
 #: the learning-rate schedules a stage may use (``training.trainer.StageConfig.scheduler``)
 SCHEDULERS = ("constant", "cosine")
+#: ``fixed``: the Tables 3 / 4 protocol (experiments/ablation.py); ``converged``: Safety DPO from a distillation
+#: start chosen on val by the plateau rule, against its equal-compute control (experiments/converged.py)
+PROTOCOLS = ("fixed", "converged")
+#: the variants the ``converged`` protocol runs: the control and the DPO variants (all from the converged start)
+CONVERGED_VARIANTS = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation", "dpo_mode")
 #: variants that start from the same seed's ``unified`` policy (a second stage of ``dpo_epochs``)
 FROM_UNIFIED = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation", "dpo_mode")
 
@@ -140,6 +145,18 @@ class AblationConfig:
     workers: int = 2
     variants: List[str] = field(default_factory=lambda: list(DEFAULT_VARIANTS))
     references: bool = True  # PDM-Closed and human rows on the test split (evaluate_agent)
+    protocol: str = "fixed"
+    #: converged protocol: the start is the first step (the unified run, then cycles of ``dpo_epochs`` more
+    #: distillation epochs) after which one more cycle raises the mean val PDMS over seeds by less than this
+    plateau_tol: float = 0.005
+    #: converged protocol: no start beyond this many distillation epochs (the cap; its control adds one cycle)
+    max_start_epochs: int = 30
+    #: converged protocol: the effect (PDMS) the power calculation is stated for
+    target_effect: float = 0.01
+    #: a replication test split: the test-split scenes of a suite of ``replication_suite_scenes`` scenes of this
+    #: seed (never trained on, never used for a choice), scored like test; None = none
+    replication_suite_seed: Optional[int] = None
+    replication_suite_scenes: int = 0
 
     def __post_init__(self) -> None:
         _check_upper_bounds(self)  # first: no other check (or work) sees a size beyond its bound
@@ -203,6 +220,28 @@ class AblationConfig:
         self.variants = [v for v in VARIANT_NAMES if v in self.variants]  # table order, no duplicates
         if not isinstance(self.references, bool):
             _fail("references", f"must be a bool, got {self.references!r}")
+        if self.protocol not in PROTOCOLS:
+            _fail("protocol", f"must be one of {PROTOCOLS}, got {self.protocol!r}")
+        self.plateau_tol = _float("plateau_tol", self.plateau_tol, 0.0, strict=True)
+        self.max_start_epochs = _int("max_start_epochs", self.max_start_epochs, 1)
+        if self.protocol == "converged" and self.max_start_epochs < self.distill_epochs:
+            _fail("max_start_epochs", f"must be >= distill_epochs ({self.distill_epochs}), got {self.max_start_epochs}")
+        self.target_effect = _float("target_effect", self.target_effect, 0.0, strict=True)
+        if self.replication_suite_seed is not None:
+            self.replication_suite_seed = _int("replication_suite_seed", self.replication_suite_seed, 0)
+            if self.replication_suite_seed in (self.suite_seed, self.pool_seed):
+                _fail(
+                    "replication_suite_seed",
+                    f"must differ from suite_seed ({self.suite_seed}) and pool_seed ({self.pool_seed}), got "
+                    f"{self.replication_suite_seed}",
+                )
+            self.replication_suite_scenes = _int("replication_suite_scenes", self.replication_suite_scenes, 6)
+        if self.protocol == "converged":
+            bad = [v for v in self.variants if v not in CONVERGED_VARIANTS]
+            if bad:
+                _fail("variants", f"the converged protocol runs only {CONVERGED_VARIANTS}, got {bad}")
+            if "control" not in self.variants:
+                _fail("variants", "the converged protocol needs the control (every table is paired against it)")
 
     @property
     def dpo_samples(self) -> int:
@@ -277,6 +316,45 @@ PRESETS: Dict[str, Dict[str, Any]] = {
         batch_size=8,
         references=True,
         variants=list(VARIANT_NAMES),
+    ),
+    # Safety DPO after converged distillation (docs/ablation.md, "dpo-converged"), sized for 2 shared CPU cores:
+    # half the proving-ground suite (1,008 train scenes), the light LiDAR-only model (half the C&L model's cost per
+    # sample), N = 512 anchors from 6,144 pool humans (the paper's ~12 per anchor), K = N / 8 = 64; a start chosen
+    # on val by the plateau rule (8 epochs, then cycles of 2, start capped at 14 epochs); the DPO stage = one cycle
+    # (2 epochs); 3 seeds; a replication test split (the 108 test scenes of a 720-scene suite of seed 1)
+    "dpo-converged": dict(
+        name="dpo-converged",
+        protocol="converged",
+        suite_scenes=1440,
+        anchors=512,
+        pool_trajectories=6144,
+        agent_overrides={"config": {"preset": "light", "use_camera": False}},
+        distill_epochs=8,
+        dpo_epochs=2,
+        max_start_epochs=14,
+        seeds=3,
+        variants=list(CONVERGED_VARIANTS),
+        references=False,
+        replication_suite_seed=1,
+        replication_suite_scenes=720,
+    ),
+    # the same protocol on the tiny suite (tests): 2 epochs, then cycles of 1, start capped at 4
+    "tiny-converged": dict(
+        name="tiny-converged",
+        protocol="converged",
+        suite_scenes=42,
+        pool_trajectories=96,
+        anchors=64,
+        seeds=2,
+        distill_epochs=2,
+        dpo_epochs=1,
+        max_start_epochs=4,
+        batch_size=8,
+        variants=list(CONVERGED_VARIANTS),
+        references=False,
+        replication_suite_seed=1,
+        replication_suite_scenes=42,
+        workers=1,  # one process: the tiny runs are seconds each, not worth spawning workers
     ),
 }
 

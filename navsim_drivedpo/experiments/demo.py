@@ -1,14 +1,17 @@
 """``make demo`` / ``drivedpo demo``: the whole pipeline on the embedded default, end to end.
 
 scenes (seeded synthetic suite) -> anchor vocabulary (k-means of the train split's human trajectories)
--> per-anchor PDMS cache (our scorer) -> unified policy distillation -> Safety DPO -> evaluation of both
-checkpoints and the baselines on the test split -> results table (``results.md``) and figures
+-> per-anchor PDMS cache (our scorer) -> unified policy distillation -> Safety DPO, and its equal-compute
+control (the same second stage from the same distilled policy with the distillation loss) -> evaluation of the
+checkpoints and the baselines on the test split -> results table (``results.md``) with the DPO stage's per-scene
+paired difference against its control and a bootstrap 95 % interval over the test scenes (one seed), and figures
 (``figures/``). Every number in the table is measured in this run. Rerunning reuses finished steps
 (scenes, vocabulary, cache, trained policies) and recomputes the evaluation.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -116,20 +119,33 @@ def run_demo(
         json.dump({k: (vars(v) if hasattr(v, "__dict__") else v) for k, v in vars(cfg).items()}, fh, indent=1)
     t = _step(
         f"4/6 training (light config): {distill_epochs} epochs unified distillation, "
-        f"then {dpo_epochs} epochs Safety DPO"
+        f"then {dpo_epochs} epochs Safety DPO and, as its control, {dpo_epochs} more epochs of distillation"
     )
     policies = {}
     for stage in ("distill", "dpo"):
         p = os.path.join(train_out, stage, "policy.pt")
         policies[stage] = p if os.path.exists(p) else train(cfg, [stage], resume=True)[stage]
     timings["train"] = time.perf_counter() - t
+    t = time.perf_counter()
+    # the control: the DPO stage's settings (epochs, lr, schedule, BatchNorm frozen, data order) and start, with
+    # the distillation loss; so "+ Safety DPO" vs it measures the DPO loss, not the extra epochs
+    ctl_cfg = dataclasses.replace(
+        cfg,
+        out=os.path.join(train_out, "control"),
+        distill=dataclasses.replace(cfg.dpo, init_from=policies["distill"], freeze_batchnorm=True),
+    )
+    p = os.path.join(ctl_cfg.out, "distill", "policy.pt")
+    policies["control"] = p if os.path.exists(p) else train(ctl_cfg, ["distill"], resume=True)["distill"]
+    timings["train_control"] = time.perf_counter() - t
 
     t = _step("5/6 evaluation on the test split (our PDM scorer; NAVSIM run_pdm_score columns)")
     results: Dict[str, Dict[str, float]] = {}
+    per_scene: Dict[str, Dict[str, float]] = {}
     csvs: List[str] = []
     agents = [
         ("DriveDPO (distill only)", agent, policies["distill"]),
         ("DriveDPO (+ Safety DPO)", agent, policies["dpo"]),
+        (CONTROL_LABEL, agent, policies["control"]),
         ("Constant velocity", "constant_velocity", None),
         ("Human (privileged)", "human", None),
         ("PDM-Closed (privileged)", "pdm_closed", None),
@@ -141,27 +157,71 @@ def run_demo(
         except Exception as e:  # an optional baseline that is not installed
             print(f"  {label}: skipped ({e})")
             continue
-        d = os.path.join(out, "eval", spec if not ckpt else os.path.basename(os.path.dirname(ckpt)))
+        name = (
+            spec
+            if not ckpt
+            else ("control" if ckpt == policies["control"] else os.path.basename(os.path.dirname(ckpt)))
+        )
+        d = os.path.join(out, "eval", name)
         df = evaluate_agent(evaluated, scenes, d, split="test", verbose=False)
         avg = df[df["token"] == "average"].iloc[0]
         results[label] = {short: float(avg[col]) for col, short in COLUMNS}
         results[label]["failed"] = int((~df.loc[df["token"] != "average", "valid"]).sum())
+        per_scene[label] = dict(
+            zip(df.loc[df["token"] != "average", "token"], df.loc[df["token"] != "average", "score"])
+        )
         csvs.append(df.attrs["csv_path"])
     timings["evaluate"] = time.perf_counter() - t
 
     t = _step("6/6 results and figures")
     table = results_table(results)
     print(table)
+    paired = paired_lines(per_scene)
+    print(paired)
     figures = os.path.join(out, "figures")
     made = _figures(figures, scenes, train_out, csvs, policies["dpo"], vocab, agent)
     timings["figures"] = time.perf_counter() - t
     total = time.perf_counter() - t_all
     with open(os.path.join(out, "results.md"), "w") as fh:
-        fh.write(f"# DriveDPO demo ({n} synthetic scenes, seed {seed}, {anchors} anchors)\n\n{table}\n\n")
+        fh.write(f"# DriveDPO demo ({n} synthetic scenes, seed {seed}, {anchors} anchors)\n\n{table}\n\n{paired}\n\n")
         fh.write("Timings [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()) + f", total {total:.1f}\n\n")
         fh.write("Figures: " + ", ".join(os.path.relpath(p, out) for p in made) + "\n")
     print(f"\nresults: {os.path.join(out, 'results.md')}; figures: {figures}/ ({len(made)} files); total {total:.0f} s")
     return results
+
+
+#: the control's row: the DPO stage's settings and start, the distillation loss
+CONTROL_LABEL = "DriveDPO (control: + distillation)"
+#: (label, variant, reference) of the paired differences printed under the table
+PAIRED = (
+    ("Safety DPO − control (the DPO loss)", "DriveDPO (+ Safety DPO)", CONTROL_LABEL),
+    ("Safety DPO − distill only (the DPO stage)", "DriveDPO (+ Safety DPO)", "DriveDPO (distill only)"),
+    ("control − distill only (the extra epochs)", CONTROL_LABEL, "DriveDPO (distill only)"),
+)
+
+
+def paired_lines(per_scene: Dict[str, Dict[str, float]]) -> str:
+    """Per-scene paired PDMS differences of the same test scenes (one seed): mean and bootstrap 95 % interval
+    over scenes (experiments/paired_stats.py), and the share of scenes whose score changed."""
+    import numpy as np
+
+    from .paired_stats import summarize_pairs
+
+    lines = ["| paired difference (test scenes, 1 seed) | mean PDMS | 95 % CI (bootstrap over scenes) | changed |"]
+    lines.append("|---|---:|---|---:|")
+    for label, a, b in PAIRED:
+        if a not in per_scene or b not in per_scene:
+            continue
+        toks = sorted(per_scene[a])
+        if sorted(per_scene[b]) != toks or not toks:
+            raise RuntimeError(f"demo: {a} and {b} were not scored on the same test scenes")
+        d = np.array([[float(per_scene[a][k]) - float(per_scene[b][k]) for k in toks]])
+        p = summarize_pairs(d)
+        sig = " (excludes 0)" if p.significant else ""
+        lines.append(
+            f"| {label} | {p.mean:+.4f} | [{p.low:+.4f}, {p.high:+.4f}]{sig} | {p.changed:.0%} of {p.scenes} |"
+        )
+    return "\n".join(lines)
 
 
 def write_light_agent_yaml(path: str) -> str:

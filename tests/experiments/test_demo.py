@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 import pytest
@@ -13,6 +14,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 LABELS = (
     "DriveDPO (distill only)",
     "DriveDPO (+ Safety DPO)",
+    demo.CONTROL_LABEL,
     "Constant velocity",
     "Human (privileged)",
     "PDM-Closed (privileged)",
@@ -28,6 +30,13 @@ def test_demo_tiny(tmp_path):
     text = (out / "results.md").read_text()
     for label in LABELS:
         assert f"| {label} |" in text
+    # the DPO stage against its own control: a per-scene paired difference with its interval, not two means
+    assert "| Safety DPO − control (the DPO loss) |" in text and "95 % CI" in text
+    ctl = out / "train" / "control" / "distill"
+    assert (ctl / "policy.pt").is_file()
+    rows = lambda p: [json.loads(x) for x in open(p)]  # noqa: E731
+    lrs = lambda p: [(r["step"], r["lr"]) for r in rows(p) if "lr" in r]  # noqa: E731
+    assert lrs(ctl / "metrics.jsonl") == lrs(out / "train" / "dpo" / "metrics.jsonl")  # the DPO stage's schedule
     figures = out / "figures"
     for name in ("training_distill.png", "training_dpo.png", "scores.png"):
         assert (figures / name).stat().st_size > 0
@@ -76,3 +85,12 @@ def test_cache_failure_is_reported_with_tokens(tmp_path, monkeypatch):
     monkeypatch.setattr(caches, "build_cache", lambda *a, **k: Report())
     with pytest.raises(RuntimeError, match=r"5 scenes .*tok0: boom; tok1: boom; tok2: boom"):
         run_demo(str(out), n=12, anchors=4, distill_epochs=1, dpo_epochs=1, workers=1)
+
+
+def test_paired_lines_pair_the_same_scenes():
+    a = {"t1": 0.9, "t2": 0.5, "t3": 1.0}
+    b = {"t1": 0.9, "t2": 0.4, "t3": 0.0}
+    text = demo.paired_lines({"DriveDPO (+ Safety DPO)": a, demo.CONTROL_LABEL: b})
+    assert "| Safety DPO − control (the DPO loss) | +0.3667 |" in text and "67% of 3" in text
+    with pytest.raises(RuntimeError, match="not scored on the same test scenes"):
+        demo.paired_lines({"DriveDPO (+ Safety DPO)": a, demo.CONTROL_LABEL: {"t1": 0.0}})
