@@ -222,3 +222,15 @@ def test_cli_refuses_tags_unknown_keys_and_nesting_in_one_line(tmp_path, capsys)
         err = capsys.readouterr().err
         assert err.startswith("drivedpo: error: ") and err.count("\n") == 1 and p in err, err
         assert "Traceback" not in err
+
+
+def test_without_libyaml_the_pure_python_parser_gives_the_same_results(monkeypatch):
+    docs = ["a: 1\nb: [1, 2.5, yes, null, '3']\nbase: &b {x: 1}\nd:\n  <<: *b\n  y: 3\n", "- [a, b]\n- {x: -1.5}\n"]
+    with_c = [parse_yaml_text(d, _err("t.yaml")) for d in docs]
+    if hasattr(yaml, "CSafeLoader"):
+        monkeypatch.delattr(yaml, "CSafeLoader")
+    assert [parse_yaml_text(d, _err("t.yaml")) for d in docs] == with_c == [yaml.safe_load(d) for d in docs]
+    for body, needle in CASES.values():
+        with pytest.raises(ConfigFileError) as e:
+            parse_yaml_text(body, _err("t.yaml"))
+        _one_line(e.value, "t.yaml")
