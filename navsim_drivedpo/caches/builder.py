@@ -56,81 +56,80 @@ SceneResult = Tuple[str, Optional[bytes], Optional[str]]
 
 
 # ================================================================================================ scorer
-def _version_of(fn: Callable, module_name: Optional[str]) -> Optional[str]:
-    v = getattr(fn, "SCORER_VERSION", None)
-    if v is None and module_name:
-        v = getattr(sys.modules.get(module_name), "SCORER_VERSION", None)
-    return None if v is None else str(v)
-
-
-#: the default scorer of the v2 metric set (NAVSIM v2.2 one-stage EPDMS, log replay)
+#: the default scorer of the v2 metric set (NAVSIM v2.2 one-stage EPDMS, log replay), by name: worker processes
+#: import it (``module:function``)
 V2_SCORER = "navsim_drivedpo.scoring.v2:score_candidates_v2"
 
 
-def scorer_metric_set(fn: Callable) -> str:
-    """The metric set a score function produces: ``METRIC_SET`` of the function, its module or that module's
-    package (``scoring.v2`` declares ``"v2"``); none declared = ``"v1.1"`` (every scorer written before v2)."""
+class FunctionScorer:
+    """A plain score function ``fn(metric_scene, candidates (N, T, 3), interval_s) -> result`` as a scorer object
+    (``version``, ``metric_set``, called as the function). Picklable when ``fn`` is importable by name."""
+
+    def __init__(self, fn: Callable, version: Optional[str], metric_set: str):
+        self.fn, self.version, self.metric_set = fn, version, metric_set
+
+    def __call__(self, scene: Any, candidates: Any, interval_s: float) -> Any:
+        return self.fn(scene, candidates, interval_s)
+
+    def __repr__(self) -> str:
+        return f"{getattr(self.fn, '__module__', '')}.{getattr(self.fn, '__name__', self.fn)}"
+
+
+def _function_scorer(fn: Callable, label: str, require_version: bool) -> FunctionScorer:
+    """A plain function's scorer: version and metric set from its module's ``SCORER_VERSION`` / ``METRIC_SET``
+    (the documented contract of ``--scorer MODULE:FUNCTION``; no metric set declared = v1.1)."""
     from ..scoring.metric_sets import get_metric_set
 
-    name = getattr(fn, "METRIC_SET", None)
-    mod = getattr(fn, "__module__", None) or ""
-    for m in (mod, mod.rpartition(".")[0]):
-        if name is None and m:
-            name = getattr(sys.modules.get(m), "METRIC_SET", None)
-    return get_metric_set(name).name
+    module = sys.modules.get(getattr(fn, "__module__", "") or "")
+    version = getattr(module, "SCORER_VERSION", None)
+    if version is None and require_version:
+        raise CacheError(f"{label}: its module defines no SCORER_VERSION; pass scorer_version=")
+    return FunctionScorer(
+        fn, None if version is None else str(version), get_metric_set(getattr(module, "METRIC_SET", None)).name
+    )
 
 
-def resolve_scorer(
-    spec: Any = None, require_version: bool = True, metric_set: Any = None
-) -> Tuple[Callable, Optional[str]]:
-    """Turn a scorer spec into ``(score_fn, scorer_version)``.
+def resolve_scorer(spec: Any = None, require_version: bool = True, metric_set: Any = None) -> Any:
+    """Turn a scorer spec into a scorer object (``scoring.scorer.Scorer``, or a :class:`FunctionScorer`): called as
+    ``scorer(metric_scene, candidates (N, T, 3), interval_s)``, with ``version`` and ``metric_set``.
 
-    spec: None (our PDM scorer, ``navsim_drivedpo.scoring.score_candidates``, imported lazily; with
-    ``metric_set="v2"`` our EPDMS scorer :data:`V2_SCORER`), a ``"module:function"`` string, or a callable
-    ``fn(metric_scene, candidates (N, T, 3), interval_s) -> result`` whose result has (N,) float arrays of the metric
-    set's names (v1.1: nc, dac, ddc, ep, ttc, c; v2: nc, dac, ddc, tlc, ep, ttc, lk, hc) and optionally score. The
-    version comes from the function's or its module's ``SCORER_VERSION``.
+    spec: None (our scorer of ``metric_set``: ``scoring.pdm_scorer.PDM_SCORER`` for v1.1, ``scoring.v2.EPDM_SCORER``
+    for v2, imported lazily), a scorer object, a ``"module:attribute"`` string naming a scorer object or a function,
+    or a function ``fn(metric_scene, candidates, interval_s) -> result`` whose result has (N,) float arrays of the
+    metric set's names (v1.1: nc, dac, ddc, ep, ttc, c; v2: nc, dac, ddc, tlc, ep, ttc, lk, hc) and optionally
+    score; a function's version and metric set are its module's ``SCORER_VERSION`` / ``METRIC_SET``.
     """
-    if spec is None and metric_set is not None and str(metric_set) not in ("v1.1", "1.1", "v1"):
-        from ..scoring.metric_sets import get_metric_set
+    from ..scoring.metric_sets import get_metric_set
+    from ..scoring.scorer import Scorer
 
-        try:
-            if get_metric_set(metric_set).name == "v2":
-                spec = V2_SCORER
-        except ValueError as e:
-            raise CacheError(f"--metric-set: {e}") from None
     if spec is None:
         try:
-            mod = importlib.import_module("navsim_drivedpo.scoring")
-            fn = getattr(mod, "score_candidates")
-            version = getattr(mod, "SCORER_VERSION")
-        except (ImportError, AttributeError) as e:
-            raise CacheError(
-                f"the PDM scorer is not available (navsim_drivedpo.scoring.score_candidates / SCORER_VERSION: {e}); "
-                f"pass a scorer explicitly (--scorer MODULE:FUNCTION)"
-            ) from None
-        return fn, str(version)
+            wanted = get_metric_set(metric_set).name
+        except ValueError as e:
+            raise CacheError(f"--metric-set: {e}") from None
+        if wanted == "v2":
+            from ..scoring.v2 import EPDM_SCORER
+
+            return EPDM_SCORER
+        from ..scoring.pdm_scorer import PDM_SCORER
+
+        return PDM_SCORER
+    label = f"score function {spec!r}"
     if isinstance(spec, str):
         mod_name, _, attr = spec.partition(":")
         if not mod_name or not attr:
             raise CacheError(f"--scorer '{spec}': expected MODULE:FUNCTION")
         try:
-            fn = getattr(importlib.import_module(mod_name), attr)
+            spec = getattr(importlib.import_module(mod_name), attr)
         except (ImportError, AttributeError) as e:
             raise CacheError(f"--scorer '{spec}': cannot import ({e})") from None
-        v = _version_of(fn, mod_name)
-        if v is None:
-            v = _version_of(fn, fn.__module__.rpartition(".")[0] if hasattr(fn, "__module__") else None)
-        if v is None and require_version:
-            raise CacheError(f"--scorer '{spec}': neither the function nor module '{mod_name}' defines SCORER_VERSION")
-        return fn, v
+        label = f"--scorer '{mod_name}:{attr}'"
+    if isinstance(spec, (Scorer, FunctionScorer)):
+        if spec.version is None and require_version:
+            raise CacheError(f"{label}: the scorer has no version; pass scorer_version=")
+        return spec
     if callable(spec):
-        v = _version_of(spec, getattr(spec, "__module__", None))
-        if v is None and require_version:
-            raise CacheError(
-                f"score function {spec!r}: no SCORER_VERSION on the function or its module; pass scorer_version="
-            )
-        return spec, v
+        return _function_scorer(spec, label, require_version)
     raise CacheError(f"score function: expected None, 'module:function' or a callable, got {type(spec).__name__}")
 
 
@@ -163,19 +162,20 @@ def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Op
 _FORMULA_LABEL = {"v1.1": "NC*DAC*(5EP+5TTC+2C)/12", "v2": "NC*DAC*TLC*DDC*(5EP+5TTC+2LK+2HC[+2EC])/(14[+2])"}
 
 
-def score_scene(metric: Any, poses: np.ndarray, interval_s: float, score_fn: Callable, metric_set: Any = None) -> bytes:
+def score_scene(metric: Any, poses: np.ndarray, interval_s: float, scorer: Any, metric_set: Any = None) -> bytes:
     """Score all anchors ``poses`` (N, T, 3) on one metric scene and return the packed ``3·N``-byte row.
 
-    metric_set: how to pack (``caches.packing``); None = the score function's own (:func:`scorer_metric_set`).
+    scorer: a scorer object (:func:`resolve_scorer`). metric_set: how to pack (``caches.packing``); None = the
+    scorer's own ``metric_set``.
     Raises :class:`PackError` when the result cannot be packed or its ``score`` disagrees with the set's formula
     (v2: with or without EC, whichever the result's ``ec`` says; the row stores the one-stage sub-scores).
     """
     from .packing import packing_for
 
-    packing = packing_for(metric_set if metric_set is not None else scorer_metric_set(score_fn))
+    packing = packing_for(metric_set if metric_set is not None else scorer.metric_set)
     ms = packing.metric_set
     n = int(poses.shape[0])
-    res = score_fn(metric, poses, interval_s)
+    res = scorer(metric, poses, interval_s)
     row = packing.pack(res, n)
     score = res["score"] if isinstance(res, dict) else getattr(res, "score", None)
     if score is not None:
@@ -314,14 +314,14 @@ class _Context:
 
     def __init__(self, source_spec: Tuple, scorer_spec: Any, poses: np.ndarray, interval_s: float):
         self.load = _Loader(source_spec)
-        self.score_fn, _ = resolve_scorer(scorer_spec, require_version=False)
+        self.scorer = resolve_scorer(scorer_spec, require_version=False)
         self.poses = poses
         self.interval_s = interval_s
 
     def run(self, token: str, locator: Any) -> SceneResult:
         try:
             metric = self.load(token, locator)
-            return token, score_scene(metric, self.poses, self.interval_s, self.score_fn), None
+            return token, score_scene(metric, self.poses, self.interval_s, self.scorer), None
         except Exception as e:  # a failing scene is recorded, never fatal
             msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
             return token, None, f"{type(e).__name__}: {msg}" if msg else type(e).__name__
@@ -799,21 +799,16 @@ def build_cache(
         source = (
             scene_dir_source(scenes_dir) if scenes_dir is not None else navsim_metric_cache_source(navsim_metric_cache)
         )
-    fn, version = resolve_scorer(score_fn, require_version=scorer_version is None, metric_set=metric_set)
-    if scorer_version is not None:
-        version = str(scorer_version)
+    scorer = resolve_scorer(score_fn, require_version=scorer_version is None, metric_set=metric_set)
+    version = str(scorer_version) if scorer_version is not None else scorer.version
     from ..scoring.metric_sets import get_metric_set
 
     try:
         wanted = get_metric_set(metric_set).name
     except ValueError as e:
         raise CacheError(f"--metric-set: {e}") from None
-    produced = scorer_metric_set(fn)
-    if produced != wanted:
-        raise CacheError(
-            f"--metric-set {wanted}: the scorer {getattr(fn, '__module__', '')}.{getattr(fn, '__name__', fn)} "
-            f"produces the {produced} metric set"
-        )
+    if scorer.metric_set != wanted:
+        raise CacheError(f"--metric-set {wanted}: the scorer {scorer!r} produces the {scorer.metric_set} metric set")
     if score_fn is None and wanted != "v1.1":
         score_fn = V2_SCORER
     if callable(score_fn) and workers > 1 and not ray:

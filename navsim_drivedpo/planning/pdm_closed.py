@@ -172,7 +172,7 @@ def planner_context(
 ) -> ScoringContext:
     """The scorer context of the scene with the planner's forecast observation instead of the ground truth."""
     ctx = ctx if ctx is not None else ScoringContext.build(scene)
-    return dataclasses.replace(ctx, objects=scoring_objects(obs), _raster=ctx._raster)
+    return dataclasses.replace(ctx, objects=scoring_objects(obs), raster=ctx.raster)
 
 
 def score_batch(ctx: ScoringContext, poses: np.ndarray) -> Dict[str, np.ndarray]:

@@ -70,7 +70,7 @@ def _polyder(p: np.ndarray, m: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _filter_matrix(n: int, window: int, polyorder: int, deriv: int, delta: float) -> np.ndarray:
+def filter_matrix(n: int, window: int, polyorder: int, deriv: int, delta: float) -> np.ndarray:
     """F such that x @ F == savgol_filter(x, min(window, n), polyorder, deriv, delta, mode='interp') along the
     last axis: row r is the filtered unit vector e_r."""
     window = min(window, n)
@@ -91,18 +91,21 @@ def _filter_matrix(n: int, window: int, polyorder: int, deriv: int, delta: float
     return F
 
 
-def _sg(x: np.ndarray, window: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    return x @ _filter_matrix(x.shape[-1], window, polyorder, deriv, float(delta))
+def savgol(x: np.ndarray, window: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """Savitzky-Golay filter of ``x`` along its last axis (scipy ``savgol_filter``, mode 'interp')."""
+    return x @ filter_matrix(x.shape[-1], window, polyorder, deriv, float(delta))
 
 
-def _phase_unwrap(h: np.ndarray) -> np.ndarray:
+def phase_unwrap(h: np.ndarray) -> np.ndarray:
+    """Headings [rad] (..., T) unwrapped along the last axis as nuPlan's ``phase_unwrap`` does."""
     two_pi = 2.0 * np.pi
     adj = np.zeros_like(h)
     adj[..., 1:] = np.cumsum(np.round(np.diff(h, axis=-1) / two_pi), axis=-1)
     return h - two_pi * adj
 
 
-def _within(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+def all_within(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(...,) whether every value of the last axis lies strictly inside (lo, hi)."""
     return np.all((x > lo) & (x < hi), axis=-1)
 
 
@@ -112,26 +115,26 @@ def comfort_checks(states: np.ndarray) -> np.ndarray:
     t = np.arange(0, n_time).astype(np.float64) * 0.1
     dx = np.diff(t).mean()
     ax, ay = states[..., 5], states[..., 6]
-    lon = np.round(_sg(ax, n_time, 2), 8)
-    lat = np.round(_sg(ay, n_time, 2), 8)
+    lon = np.round(savgol(ax, n_time, 2), 8)
+    lat = np.round(savgol(ay, n_time, 2), 8)
 
     def jerk(a):
-        smooth = np.round(_sg(a, 8, 2), 8)  # NAVSIM's inner acceleration smoothing keeps its default window 8
-        return np.round(_sg(smooth, n_time, 2, 1, dx), 8)
+        smooth = np.round(savgol(a, 8, 2), 8)  # NAVSIM's inner acceleration smoothing keeps its default window 8
+        return np.round(savgol(smooth, n_time, 2, 1, dx), 8)
 
     mag_jerk = jerk(np.hypot(ax, ay))
     lon_jerk = jerk(ax)
-    uh = _phase_unwrap(states[..., 2])
-    yaw_acc = np.round(_sg(uh, 5, 3, 2, dx), 8)  # the yaw extractors ignore the caller's window: default 5
-    yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
+    uh = phase_unwrap(states[..., 2])
+    yaw_acc = np.round(savgol(uh, 5, 3, 2, dx), 8)  # the yaw extractors ignore the caller's window: default 5
+    yaw_rate = np.round(savgol(uh, 5, 2, 1, dx), 8)
     return np.stack(
         [
-            _within(lon, *LON_ACC),
-            _within(lat, -LAT_ACC, LAT_ACC),
-            _within(mag_jerk, -JERK, JERK),
-            _within(lon_jerk, -LON_JERK, LON_JERK),
-            _within(yaw_acc, -YAW_ACC, YAW_ACC),
-            _within(yaw_rate, -YAW_RATE, YAW_RATE),
+            all_within(lon, *LON_ACC),
+            all_within(lat, -LAT_ACC, LAT_ACC),
+            all_within(mag_jerk, -JERK, JERK),
+            all_within(lon_jerk, -LON_JERK, LON_JERK),
+            all_within(yaw_acc, -YAW_ACC, YAW_ACC),
+            all_within(yaw_rate, -YAW_RATE, YAW_RATE),
         ],
         axis=-1,
     )
@@ -154,13 +157,13 @@ def comfort_compiled(states: np.ndarray) -> np.ndarray:
     dx = np.diff(t).mean()
     ax, ay = states[..., 5], states[..., 6]
     has_lat = bool(ay.any())
-    lon = _sg(ax, n_time, 2)
-    lat = _sg(ay, n_time, 2) if has_lat else lon
+    lon = savgol(ax, n_time, 2)
+    lat = savgol(ay, n_time, 2) if has_lat else lon
     mag = np.hypot(ax, ay) if has_lat else np.abs(ax)
-    mag_jerk = _sg(round8_(_sg(mag, 8, 2)), n_time, 2, 1, dx)
-    lon_jerk = _sg(round8_(_sg(ax, 8, 2)), n_time, 2, 1, dx)
+    mag_jerk = savgol(round8_(savgol(mag, 8, 2)), n_time, 2, 1, dx)
+    lon_jerk = savgol(round8_(savgol(ax, 8, 2)), n_time, 2, 1, dx)
     uh = phase_unwrap(np.ascontiguousarray(states))
-    yaw_acc = _sg(uh, 5, 3, 2, dx)
-    yaw_rate = _sg(uh, 5, 2, 1, dx)
+    yaw_acc = savgol(uh, 5, 3, 2, dx)
+    yaw_rate = savgol(uh, 5, 2, 1, dx)
     bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
     return comfort_bounds(lon, lat, mag_jerk, lon_jerk, yaw_acc, yaw_rate, bounds, has_lat)

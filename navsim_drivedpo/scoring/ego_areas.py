@@ -46,7 +46,7 @@ def ego_areas(
     compiled raster look-up and bit tests (:mod:`.kernels`), the same answers."""
     P, T = coords.shape[:2]
     pts = coords.reshape(-1, 2)
-    direct = len(pts) < DIRECT_BELOW and ctx._raster is None  # a few proposals: the raster would not pay off
+    direct = len(pts) < DIRECT_BELOW and ctx.raster is None  # a few proposals: the raster would not pay off
     W = max(1, (len(ctx.polygons) + 63) // 64)
     drivable, lanes, route = _mask(ctx.drivable_idx, W), _mask(ctx.lane_idx, W), _mask(ctx.route_lane_idx, W)
     if backend == "numba" and not direct and len(ctx.polygons):

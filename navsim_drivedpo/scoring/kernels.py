@@ -626,7 +626,7 @@ def round8_(a):
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def phase_unwrap(states):
-    """:func:`.comfort._phase_unwrap` of the headings states[..., 2]: adj = cumsum(rint(diff(h) / 2 pi)),
+    """:func:`.comfort.phase_unwrap` of the headings states[..., 2]: adj = cumsum(rint(diff(h) / 2 pi)),
     h - 2 pi adj (the cumulative sum accumulated in order, as numpy's)."""
     P, T = states.shape[0], states.shape[1]
     two_pi = 2.0 * np.pi

@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 from typing import Dict, Optional
 
 import numpy as np
-import shapely
 
 from ..scenes.metric_scene import MetricScene
 from ..simulation.backend import resolve_backend
@@ -24,12 +23,13 @@ from .comfort import comfort, comfort_compiled
 from .ego_areas import DIRECT_BELOW, ego_areas
 from .ego_geometry import ego_coords
 from .metrics import WEIGHTS, pdms  # noqa: F401  (WEIGHTS re-exported)
+from . import SCORER_VERSION
 from .scene_context import ScoringContext
+from .scorer import MAX_CHUNK, Call, ChunkedScorer, StageTimer, validate_candidates  # noqa: F401
 
 PROGRESS_THRESHOLD = 5.0  # m (strict >)
 DDC_HORIZON = 10  # steps (1.0 s / 0.1 s)
 DDC_COMPLIANCE, DDC_VIOLATION = 2.0, 6.0
-MAX_CHUNK = 8192
 
 
 @dataclass
@@ -71,7 +71,10 @@ class PDMScores:
         return {k: getattr(self, k) for k in ("nc", "dac", "ddc", "ep", "ttc", "c", "score", "progress_raw")}
 
 
-def _ddc(coords: np.ndarray, oncoming: np.ndarray, backend: str = "numpy") -> np.ndarray:
+def driving_direction_compliance(coords: np.ndarray, oncoming: np.ndarray, backend: str = "numpy") -> np.ndarray:
+    """(P,) DDC {0, 0.5, 1} of box coordinates ``coords`` (P, T, 5, 2) and the ONCOMING_TRAFFIC area ``oncoming``
+    (P, T): the largest progress [m] of the box centre on oncoming steps over any window of DDC_HORIZON + 1
+    steps, against DDC_COMPLIANCE / DDC_VIOLATION (NAVSIM's summation order, so thresholds match bit for bit)."""
     if backend == "numba":
         from .kernels import oncoming_progress_max
 
@@ -92,40 +95,6 @@ def _ddc(coords: np.ndarray, oncoming: np.ndarray, backend: str = "numpy") -> np
     return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
 
 
-def _progress(ctx: ScoringContext, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
-    first = coords[:, 0, 4]
-    if backend == "numba":
-        from .kernels import locate_points
-
-        line = ctx.centerline_xy
-        end = locate_points(line, np.ascontiguousarray(coords[:, -1, 4, 0]), np.ascontiguousarray(coords[:, -1, 4, 1]))
-        if np.all(first == first[0]):
-            start = locate_points(line, first[:1, 0].copy(), first[:1, 1].copy())
-        else:
-            start = locate_points(line, np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1]))
-        return np.clip(end - start, 0.0, None)
-    if np.all(first == first[0]):  # every proposal starts from the same simulated state
-        start = np.full(len(coords), shapely.line_locate_point(ctx.centerline, shapely.Point(first[0])))
-    else:
-        start = shapely.line_locate_point(ctx.centerline, shapely.points(first))
-    end = shapely.line_locate_point(ctx.centerline, shapely.points(coords[:, -1, 4]))
-    return np.clip(end - start, 0.0, None)
-
-
-class _StageTimer:
-    """CPU seconds per stage into a dict (``stage_times`` of :func:`score_candidates`); a no-op without one."""
-
-    def __init__(self, times: Optional[Dict[str, float]]):
-        self.times = times
-        self.t = time.process_time() if times is not None else 0.0
-
-    def __call__(self, stage: str) -> None:
-        if self.times is not None:
-            now = time.process_time()
-            self.times[stage] = self.times.get(stage, 0.0) + now - self.t
-            self.t = now
-
-
 def score_proposals(
     ctx: ScoringContext,
     global_poses: np.ndarray,
@@ -139,7 +108,7 @@ def score_proposals(
     ``pose_trig`` (numba): (sin, cos) of the reference headings when stage A computed them; ``stage_times``:
     a dict that receives the CPU seconds of each stage (added to what it holds)."""
     backend = resolve_backend(backend)
-    tick = _StageTimer(stage_times)
+    tick = StageTimer(stage_times)
     if backend == "numba":
         states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state, pose_trig)
         trig = (cos, sin)
@@ -156,9 +125,9 @@ def score_proposals(
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig, nc_contacts)
     tick("NC")
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
-    ddc = _ddc(coords, oncoming, backend)
+    ddc = driving_direction_compliance(coords, oncoming, backend)
     tick("DAC, DDC")
-    progress = _progress(ctx, coords, backend)
+    progress = ctx.progress(coords, backend)
     tick("progress")
     ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig, ttc_contacts)
     tick("TTC")
@@ -182,27 +151,75 @@ def aggregate(nc, dac, ep, ttc, c, ddc) -> np.ndarray:
     return pdms(nc, dac, ep, ttc, c, ddc=ddc)
 
 
-def validate_candidates(candidates, interval_s) -> np.ndarray:
-    arr = np.asarray(candidates)
-    if arr.dtype.kind not in "fiu":
-        raise ValueError(f"candidates: expected a numeric array, got dtype {arr.dtype}")
-    if arr.ndim != 3 or arr.shape[-1] != 3:
-        raise ValueError(f"candidates: expected shape (N, T, 3) of (x, y, heading), got {arr.shape}")
-    if arr.shape[0] == 0:
-        raise ValueError("candidates: empty array (N = 0)")
-    if arr.shape[1] == 0:
-        raise ValueError("candidates: no poses (T = 0)")
-    if not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"candidates: non-finite value (NaN/inf) at index {tuple(int(i) for i in bad)}")
-    if not (isinstance(interval_s, (int, float)) and np.isfinite(interval_s) and interval_s > 0):
-        raise ValueError(f"interval_s: must be a positive number of seconds, got {interval_s!r}")
-    horizon = arr.shape[1] * float(interval_s)
-    if horizon > 5.0 + 1e-9:
-        raise ValueError(
-            f"candidates: {arr.shape[1]} poses x {interval_s} s = {horizon:.2f} s exceeds the 5 s observation"
+class PDMScorer(ChunkedScorer):
+    """NAVSIM v1.1 PDM score (:class:`.scorer.Scorer`): every candidate in a two-proposal batch with the
+    scene's PDM-Closed reference, scored as ``pdm_score`` scores it alone. Context: :class:`ScoringContext`.
+    Option ``stage_times``: a dict that receives the CPU seconds per stage (``drivedpo bench score`` prints
+    them; the map raster is then built up front as its own stage)."""
+
+    metric_set = "v1.1"
+    version = SCORER_VERSION
+    per_proposal = ("nc", "dac", "ddc", "ttc", "c", "progress_raw")
+    options = ("stage_times",)
+
+    def prepare(self, scene: MetricScene, **options) -> ScoringContext:
+        return ScoringContext.build(scene)
+
+    def begin(self, call: Call, ctx: ScoringContext) -> None:
+        keep_freed_memory()  # per-chunk arrays reuse freed pages instead of page-faulting (allocator.py)
+
+    def reference(self, call: Call, ctx: ScoringContext) -> Dict[str, np.ndarray]:
+        stage_times = call.options.get("stage_times")
+        call.tick("validation, context")
+        if stage_times is not None and len(call.candidates) * 41 * 5 >= DIRECT_BELOW and len(ctx.polygons):
+            ctx.map_raster(call.backend)  # built on first use otherwise (inside "ego areas")
+            call.tick("map raster")
+        ref = score_proposals(ctx, ctx.reference_poses[None], backend=call.backend, stage_times=stage_times)
+        call.tick.restart()
+        return {k: getattr(ref, k) for k in self.per_proposal}
+
+    def chunk(self, call: Call, ctx: ScoringContext, candidates: np.ndarray) -> Dict[str, np.ndarray]:
+        scene, backend, stage_times = call.scene, call.backend, call.options.get("stage_times")
+        args = (candidates, call.interval_s, scene.ego.rear_axle, int(scene.ego.time_us), backend)
+        if backend == "numba":
+            poses, sin, cos = candidates_to_global_states(*args, return_trig=True)
+            call.tick("stage A (poses -> 41 states)")
+            part = score_proposals(ctx, poses, call.return_states, backend, (sin, cos), stage_times)
+        else:
+            poses = candidates_to_global_states(*args)
+            call.tick("stage A (poses -> 41 states)")
+            part = score_proposals(ctx, poses, call.return_states, backend, stage_times=stage_times)
+        call.tick.restart()
+        out = {k: getattr(part, k) for k in self.per_proposal}
+        if call.return_states:
+            out["states"] = part.states
+        return out
+
+    def ep(self, call: Call, m: Dict[str, np.ndarray], ref: Dict[str, np.ndarray]) -> np.ndarray:
+        raw_ref, mult_ref = float(ref["progress_raw"][0]), float(ref["nc"][0] * ref["dac"][0])
+        return normalise_progress(m["progress_raw"], m["nc"] * m["dac"], raw_ref, mult_ref)
+
+    def result(self, call: Call, m: Dict[str, np.ndarray], ref: Dict[str, np.ndarray], filtered) -> PDMScores:
+        score = aggregate(m["nc"], m["dac"], m["ep"], m["ttc"], m["c"], m["ddc"])
+        refd = {k: float(ref[k][0]) for k in ("nc", "dac", "progress_raw", "ttc", "c", "ddc")}
+        call.tick("EP, PDMS, results")
+        return PDMScores(
+            m["nc"],
+            m["dac"],
+            m["ddc"],
+            m["ep"],
+            m["ttc"],
+            m["c"],
+            score,
+            m["progress_raw"],
+            refd,
+            m.get("states"),
+            time.perf_counter() - call.t0,
         )
-    return arr.astype(np.float64)
+
+
+#: the v1.1 scorer (it keeps no per-call state: one object serves every scene and thread)
+PDM_SCORER = PDMScorer()
 
 
 def score_candidates(
@@ -214,62 +231,15 @@ def score_candidates(
     backend: Optional[str] = None,
     stage_times: Optional[Dict[str, float]] = None,
 ) -> PDMScores:
-    """Score (N, T, 3) ego-frame candidates (x, y, heading of the rear axle, first pose at ``interval_s``).
+    """Score (N, T, 3) ego-frame candidates (x, y, heading of the rear axle, first pose at ``interval_s``):
+    :meth:`PDMScorer.score` of :data:`PDM_SCORER`.
 
     Returns per-candidate arrays equal to NAVSIM v1.1 ``pdm_score`` of each candidate submitted alone
     (Trajectory with TrajectorySampling(num_poses=T, interval_length=interval_s)). ``backend``: "numpy" or
     "numba" (default: numba when installed; $DRIVEDPO_BACKEND overrides), the same results either way.
-    ``stage_times``: a dict that receives the CPU seconds per stage (``drivedpo bench score`` prints them; the
-    map raster is then built up front as its own stage).
+    ``stage_times``: a dict that receives the CPU seconds per stage.
     """
-    tick = _StageTimer(stage_times)
-    arr = validate_candidates(candidates, interval_s)
-    backend = resolve_backend(backend)
-    keep_freed_memory()  # per-chunk arrays reuse freed pages instead of page-faulting (allocator.py)
-    t0 = time.perf_counter()
-    ctx = context if context is not None else ScoringContext.build(scene)
-    tick("validation, context")
-    if stage_times is not None and len(arr) * 41 * 5 >= DIRECT_BELOW and len(ctx.polygons):
-        ctx.map_raster(backend)  # built on first use otherwise (inside "ego areas")
-        tick("map raster")
-    ref = score_proposals(ctx, ctx.reference_poses[None], backend=backend, stage_times=stage_times)
-    tick = _StageTimer(stage_times)
-    raw_ref, mult_ref = float(ref.progress_raw[0]), float(ref.nc[0] * ref.dac[0])
-    parts = []
-    for lo in range(0, len(arr), MAX_CHUNK):
-        args = (arr[lo : lo + MAX_CHUNK], float(interval_s), scene.ego.rear_axle, int(scene.ego.time_us), backend)
-        if backend == "numba":
-            poses, sin, cos = candidates_to_global_states(*args, return_trig=True)
-            tick("stage A (poses -> 41 states)")
-            parts.append(score_proposals(ctx, poses, return_states, backend, (sin, cos), stage_times))
-        else:
-            poses = candidates_to_global_states(*args)
-            tick("stage A (poses -> 41 states)")
-            parts.append(score_proposals(ctx, poses, return_states, backend, stage_times=stage_times))
-        tick = _StageTimer(stage_times)
-    cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in ("nc", "dac", "ddc", "ttc", "c", "progress_raw")}
-    ep = normalise_progress(cat["progress_raw"], cat["nc"] * cat["dac"], raw_ref, mult_ref)
-    score = aggregate(cat["nc"], cat["dac"], ep, cat["ttc"], cat["c"], cat["ddc"])
-    states = np.concatenate([p.states for p in parts]) if return_states else None
-    refd = {
-        "nc": float(ref.nc[0]),
-        "dac": float(ref.dac[0]),
-        "progress_raw": raw_ref,
-        "ttc": float(ref.ttc[0]),
-        "c": float(ref.c[0]),
-        "ddc": float(ref.ddc[0]),
-    }
-    tick("EP, PDMS, results")
-    return PDMScores(
-        cat["nc"],
-        cat["dac"],
-        cat["ddc"],
-        ep,
-        cat["ttc"],
-        cat["c"],
-        score,
-        cat["progress_raw"],
-        refd,
-        states,
-        time.perf_counter() - t0,
+    options = {} if stage_times is None else {"stage_times": stage_times}
+    return PDM_SCORER.score(
+        scene, candidates, interval_s, context=context, backend=backend, return_states=return_states, **options
     )

@@ -7,8 +7,9 @@ attributes, and the centreline. Coordinates are global float64.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
-from typing import List
+from typing import Any, Callable, Dict, List
 
 import numpy as np
 import shapely
@@ -20,6 +21,7 @@ from .ego_geometry import box_corners
 
 STOPPED_SPEED = 0.05  # m/s, NC stopped ego / stopped track (inclusive)
 RASTER_HALF_SIZE = 96.0  # m
+_RASTER_LOCK = threading.Lock()  # one raster build per context when threads share it
 
 
 @dataclass
@@ -54,7 +56,12 @@ class ScoringContext:
     objects: ObjectsAtSteps
     centerline: object  # shapely LineString
     ego_center: np.ndarray = None  # (2,) box centre at t = 0
-    _raster: object = field(default=None, repr=False)
+    #: the scene's MapRaster once built (:meth:`map_raster`), else None; shared by contexts that differ only
+    #: in their objects (``dataclasses.replace(ctx, objects=...)``)
+    raster: object = field(default=None, repr=False)
+    #: data a metric derives once from the map or the centreline (never from the objects: contexts that differ
+    #: only in their objects share this dict), by key (:meth:`cached`)
+    derived: Dict[str, Any] = field(default_factory=dict, repr=False)
 
     def track_geometry(self, obj: np.ndarray, step: np.ndarray):
         """Shapely box polygons (nuPlan OrientedBox.geometry) and their GEOS centroids (K, 2) for the
@@ -65,26 +72,57 @@ class ScoringContext:
         cents = shapely.get_coordinates(shapely.centroid(polys))
         return polys[inv], cents[inv]
 
+    def cached(self, key: str, build: Callable[[], Any]) -> Any:
+        """``build()`` once per context and key (e.g. v2's lane-keeping segment grid), then the stored value.
+        Two threads filling the same key at once both build it and one result is kept (same value)."""
+        value = self.derived.get(key)
+        if value is None:
+            value = self.derived.setdefault(key, build())
+        return value
+
     @property
     def centerline_xy(self) -> np.ndarray:
         """(K, 2) float64 vertices of the centreline LineString (the compiled progress kernel's input)."""
-        xy = getattr(self, "_centerline_xy", None)
-        if xy is None:
-            xy = np.ascontiguousarray(shapely.get_coordinates(self.centerline), dtype=np.float64)
-            self._centerline_xy = xy
-        return xy
+        return self.cached(
+            "centerline_xy", lambda: np.ascontiguousarray(shapely.get_coordinates(self.centerline), dtype=np.float64)
+        )
 
     def map_raster(self, backend: str = "numpy"):
         """MapRaster over ego centre +- RASTER_HALF_SIZE m (built on first use, cached; ``backend`` "numba"
         builds it with the compiled point-in-polygon, the same raster). Points outside it (candidates that go
         further) are tested directly, so the raster only affects speed."""
-        if self._raster is None:
-            from .polygon_raster import MapRaster
+        if self.raster is None:
+            with _RASTER_LOCK:
+                if self.raster is None:
+                    from .polygon_raster import MapRaster
 
-            cx, cy = self.ego_center
-            h = RASTER_HALF_SIZE
-            self._raster = MapRaster(self.polygons, (cx - h, cy - h, cx + h, cy + h), backend=backend)
-        return self._raster
+                    cx, cy = self.ego_center
+                    h = RASTER_HALF_SIZE
+                    self.raster = MapRaster(self.polygons, (cx - h, cy - h, cx + h, cy + h), backend=backend)
+        return self.raster
+
+    def progress(self, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
+        """(P,) raw progress [m] along the centreline of proposals' box coordinates ``coords`` (P, T, 5, 2):
+        arc length of the last box centre's projection minus the first's, clipped at 0 (NAVSIM's
+        ``ego_progress`` before normalisation)."""
+        first = coords[:, 0, 4]
+        if backend == "numba":
+            from .kernels import locate_points
+
+            line = self.centerline_xy
+            end_x, end_y = np.ascontiguousarray(coords[:, -1, 4, 0]), np.ascontiguousarray(coords[:, -1, 4, 1])
+            end = locate_points(line, end_x, end_y)
+            if np.all(first == first[0]):
+                start = locate_points(line, first[:1, 0].copy(), first[:1, 1].copy())
+            else:
+                start = locate_points(line, np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1]))
+            return np.clip(end - start, 0.0, None)
+        if np.all(first == first[0]):  # every proposal starts from the same simulated state
+            start = np.full(len(coords), shapely.line_locate_point(self.centerline, shapely.Point(first[0])))
+        else:
+            start = shapely.line_locate_point(self.centerline, shapely.points(first))
+        end = shapely.line_locate_point(self.centerline, shapely.points(coords[:, -1, 4]))
+        return np.clip(end - start, 0.0, None)
 
     @staticmethod
     def build(scene: MetricScene) -> "ScoringContext":

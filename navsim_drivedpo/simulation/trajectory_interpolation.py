@@ -28,8 +28,9 @@ def _query_times_us(start_us: int) -> np.ndarray:
     return np.array([int(t * 1e6) for t in times_s], dtype=np.int64)
 
 
-def _interp_linear(knot_t: np.ndarray, values: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """scipy interp1d (linear) over the last axis of ``values`` (..., K) at query times q (Q,)."""
+def interp_linear(knot_t: np.ndarray, values: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """scipy interp1d (linear) over the last axis of ``values`` (..., K) at knot times ``knot_t`` (K,), queried at
+    times q (Q,) inside [knot_t[0], knot_t[-1]] (any one time unit)."""
     kt = knot_t.astype(np.float64)
     qf = q.astype(np.float64)
     j = np.clip(np.searchsorted(kt, qf, side="left"), 1, len(kt) - 1)
@@ -41,9 +42,9 @@ def _interp_linear(knot_t: np.ndarray, values: np.ndarray, q: np.ndarray) -> np.
 def _interpolate_states(knot_us: np.ndarray, x: np.ndarray, y: np.ndarray, h: np.ndarray, start_us: int) -> np.ndarray:
     """Knots (..., K) at times knot_us (K,) -> (..., 41, 3) rear-axle states on the 10 Hz query grid."""
     q = np.clip(_query_times_us(start_us), knot_us[0], knot_us[-1])
-    xi = _interp_linear(knot_us, x, q)
-    yi = _interp_linear(knot_us, y, q)
-    hi = principal_value(_interp_linear(knot_us, np.unwrap(h, axis=-1), q))
+    xi = interp_linear(knot_us, x, q)
+    yi = interp_linear(knot_us, y, q)
+    hi = principal_value(interp_linear(knot_us, np.unwrap(h, axis=-1), q))
     # the interpolated EgoState is rebuilt from its rear axle, then read back (footprint round trip)
     xr, yr = footprint_round_trip(xi, yi, hi)
     return np.stack([xr, yr, hi], axis=-1)

@@ -6,7 +6,7 @@ import pytest
 
 scipy_signal = pytest.importorskip("scipy.signal")
 
-from navsim_drivedpo.scoring.comfort import _filter_matrix, _phase_unwrap, comfort_checks  # noqa: E402
+from navsim_drivedpo.scoring.comfort import filter_matrix, phase_unwrap, comfort_checks  # noqa: E402
 
 USED = [(41, 41, 2, 0, 1.0), (41, 8, 2, 0, 1.0), (41, 41, 2, 1, 0.1), (41, 5, 3, 2, 0.1), (41, 5, 2, 1, 0.1)]
 MORE = [
@@ -24,7 +24,7 @@ MORE = [
 def test_filter_matrix_is_scipys_bit_for_bit(cfg):
     n, w, po, d, dl = cfg
     ref = scipy_signal.savgol_filter(np.eye(n), window_length=min(w, n), polyorder=po, deriv=d, delta=dl, axis=-1)
-    got = _filter_matrix(n, w, po, d, dl)
+    got = filter_matrix(n, w, po, d, dl)
     bad = np.argwhere(got != ref)
     assert len(bad) == 0, (
         f"{cfg}: {len(bad)} entries differ, e.g. {bad[0]}: {got[tuple(bad[0])]} vs {ref[tuple(bad[0])]}"
@@ -47,7 +47,7 @@ def test_comfort_checks_equal_direct_scipy_filtering():
     def jerk(a):
         return np.round(sg(np.round(sg(a, 8, 2, axis=-1), 8), 41, 2, deriv=1, delta=0.1, axis=-1), 8)
 
-    h = _phase_unwrap(states[..., 2])
+    h = phase_unwrap(states[..., 2])
     want = np.stack(
         [
             np.all((lon > -4.05) & (lon < 2.40), axis=-1),

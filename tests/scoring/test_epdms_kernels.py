@@ -62,7 +62,7 @@ def test_history_comfort_subsetting_equals_all_checks():
 
 def test_v2_comfort_filters_equal_scipy():
     signal = pytest.importorskip("scipy.signal")
-    from navsim_drivedpo.scoring.comfort import _sg
+    from navsim_drivedpo.scoring.comfort import savgol
 
     rng = np.random.default_rng(3)
     for n in (36, 41, 50, 55):
@@ -70,5 +70,5 @@ def test_v2_comfort_filters_equal_scipy():
         dx = float(np.diff(np.arange(n) * 0.1).mean())
         for w, p, d in ((8, 2, 0), (15, 2, 1), (5, 2, 1), (5, 3, 2), (5, 2, 2)):
             want = signal.savgol_filter(x, window_length=min(w, n), polyorder=p, deriv=d, delta=dx, axis=-1)
-            got = _sg(x, w, p, d, dx if d else 1.0)
+            got = savgol(x, w, p, d, dx if d else 1.0)
             assert np.abs(np.round(got, 8) - np.round(want, 8)).max() <= 1e-8

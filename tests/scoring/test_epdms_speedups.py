@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from navsim_drivedpo.scenes.scene_json import load_scene_json
-from navsim_drivedpo.scoring.comfort import _filter_matrix
+from navsim_drivedpo.scoring.comfort import filter_matrix
 from navsim_drivedpo.scoring.v2 import epdms as E
 from navsim_drivedpo.scoring.v2.comfort_v2 import (
     SG_TOL,
@@ -148,7 +148,7 @@ def test_band_sums_certain_values_equal_every_matmul_shape():
     for n in (36, 55):
         dx = float(np.diff(np.arange(n) * 0.1).mean())
         for w, p, d, delta in ((8, 2, 0, 1.0), (15, 2, 1, dx), (5, 3, 2, dx), (5, 2, 1, dx), (5, 2, 2, dx)):
-            F = _filter_matrix(n, w, p, d, delta)
+            F = filter_matrix(n, w, p, d, delta)
             x = rng.normal(0, 3, (4096, n)) + rng.uniform(-3, 3, (4096, 1))
             got, amb = sg_round8(x, *_band_filter(n, w, p, d, delta), SG_TOL)
             full = np.round(x @ F, 8)
@@ -178,7 +178,7 @@ def test_intersection_test_by_raster_equals_shapely(name):
     _, ctx, states = _simulated(name, seed=7)
     coords = ego_coords(states)
     ego_areas(ctx.ctx, coords, "numba")  # builds the scene's raster, as the scorer does first
-    assert ctx.ctx._raster is not None
+    assert ctx.ctx.raster is not None
     rng = np.random.default_rng(8)
     pts = coords[:, :, 4] + rng.normal(0, 1.0, coords[:, :, 4].shape)
     want = E._in_intersection(ctx.ctx, pts, "numpy")

@@ -18,7 +18,18 @@ from functools import lru_cache
 import numpy as np
 
 from ...common.vehicle import REAR_AXLE_TO_CENTER
-from ..comfort import JERK, LAT_ACC, LON_ACC, LON_JERK, YAW_ACC, YAW_RATE, _filter_matrix, _phase_unwrap, _sg, _within
+from ..comfort import (
+    JERK,
+    LAT_ACC,
+    LON_ACC,
+    LON_JERK,
+    YAW_ACC,
+    YAW_RATE,
+    all_within,
+    filter_matrix,
+    phase_unwrap,
+    savgol,
+)
 
 #: EC thresholds (inclusive): RMS differences of acceleration, jerk, yaw rate, yaw acceleration
 EC_ACCELERATION, EC_JERK, EC_YAW_RATE, EC_YAW_ACCEL = 0.7, 0.5, 0.1, 0.1
@@ -30,9 +41,9 @@ SG_TOL = 2e-14
 
 @lru_cache(maxsize=64)
 def _band_filter(n: int, window: int, polyorder: int, deriv: int, delta: float):
-    """The filter matrix of scoring.comfort._sg as band data: (n, n) transposed matrix, and per output the
+    """The filter matrix of scoring.comfort.savgol as band data: (n, n) transposed matrix, and per output the
     row range [lo, hi) of its non-zero coefficients."""
-    F = _filter_matrix(n, window, polyorder, deriv, float(delta))
+    F = filter_matrix(n, window, polyorder, deriv, float(delta))
     nz = F != 0.0
     lo = nz.argmax(axis=0)
     hi = n - nz[::-1].argmax(axis=0)
@@ -113,29 +124,29 @@ def _center_acc(ax, ay, w, al):
 
 
 def _jerk(acc: np.ndarray, dx: float) -> np.ndarray:
-    smooth = np.round(_sg(acc, 8, 2), 8)
-    return np.round(_sg(smooth, 15, 2, 1, dx), 8)
+    smooth = np.round(savgol(acc, 8, 2), 8)
+    return np.round(savgol(smooth, 15, 2, 1, dx), 8)
 
 
 def _checks(heading, ax, ay, w, al) -> np.ndarray:
     """The six v2.2 checks from (P, T) channel arrays -> (P, 6) booleans."""
     dx = _time_delta(heading.shape[1])
     cax, cay = _center_acc(ax, ay, w, al)
-    lon = np.round(_sg(cax, 8, 2), 8)
-    lat = np.round(_sg(cay, 8, 2), 8)
+    lon = np.round(savgol(cax, 8, 2), 8)
+    lat = np.round(savgol(cay, 8, 2), 8)
     mag_jerk = _jerk(np.hypot(ax, ay), dx)
     lon_jerk = _jerk(cax, dx)
-    uh = _phase_unwrap(heading)
-    yaw_acc = np.round(_sg(uh, 5, 3, 2, dx), 8)
-    yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
+    uh = phase_unwrap(heading)
+    yaw_acc = np.round(savgol(uh, 5, 3, 2, dx), 8)
+    yaw_rate = np.round(savgol(uh, 5, 2, 1, dx), 8)
     return np.stack(
         [
-            _within(lon, *LON_ACC),
-            _within(lat, -LAT_ACC, LAT_ACC),
-            _within(mag_jerk, -JERK, JERK),
-            _within(lon_jerk, -LON_JERK, LON_JERK),
-            _within(yaw_acc, -YAW_ACC, YAW_ACC),
-            _within(yaw_rate, -YAW_RATE, YAW_RATE),
+            all_within(lon, *LON_ACC),
+            all_within(lat, -LAT_ACC, LAT_ACC),
+            all_within(mag_jerk, -JERK, JERK),
+            all_within(lon_jerk, -LON_JERK, LON_JERK),
+            all_within(yaw_acc, -YAW_ACC, YAW_ACC),
+            all_within(yaw_rate, -YAW_RATE, YAW_RATE),
         ],
         axis=-1,
     )
@@ -178,12 +189,12 @@ def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = 
     alive = np.arange(P)
     cax, cay = _center_acc(ax, ay, w, al)
     steps = (
-        lambda r: _within(np.round(_sg(cax[r], 8, 2), 8), *LON_ACC),
-        lambda r: _within(np.round(_sg(cay[r], 8, 2), 8), -LAT_ACC, LAT_ACC),
-        lambda r: _within(_jerk(np.hypot(ax[r], ay[r]), dx), -JERK, JERK),
-        lambda r: _within(_jerk(cax[r], dx), -LON_JERK, LON_JERK),
-        lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 3, 2, dx), 8), -YAW_ACC, YAW_ACC),
-        lambda r: _within(np.round(_sg(_phase_unwrap(heading[r]), 5, 2, 1, dx), 8), -YAW_RATE, YAW_RATE),
+        lambda r: all_within(np.round(savgol(cax[r], 8, 2), 8), *LON_ACC),
+        lambda r: all_within(np.round(savgol(cay[r], 8, 2), 8), -LAT_ACC, LAT_ACC),
+        lambda r: all_within(_jerk(np.hypot(ax[r], ay[r]), dx), -JERK, JERK),
+        lambda r: all_within(_jerk(cax[r], dx), -LON_JERK, LON_JERK),
+        lambda r: all_within(np.round(savgol(phase_unwrap(heading[r]), 5, 3, 2, dx), 8), -YAW_ACC, YAW_ACC),
+        lambda r: all_within(np.round(savgol(phase_unwrap(heading[r]), 5, 2, 1, dx), 8), -YAW_RATE, YAW_RATE),
     )
     if backend == "numba_steps":  # the compiled band sums check by check (kept for the tests)
         fast = (
@@ -191,8 +202,8 @@ def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = 
             lambda r: _fast_within(cay[r], 8, 2, 0, 1.0, -LAT_ACC, LAT_ACC),
             lambda r: _fast_jerk_within(np.hypot(ax[r], ay[r]), dx, JERK),
             lambda r: _fast_jerk_within(cax[r], dx, LON_JERK),
-            lambda r: _fast_within(_phase_unwrap(heading[r]), 5, 3, 2, dx, -YAW_ACC, YAW_ACC),
-            lambda r: _fast_within(_phase_unwrap(heading[r]), 5, 2, 1, dx, -YAW_RATE, YAW_RATE),
+            lambda r: _fast_within(phase_unwrap(heading[r]), 5, 3, 2, dx, -YAW_ACC, YAW_ACC),
+            lambda r: _fast_within(phase_unwrap(heading[r]), 5, 2, 1, dx, -YAW_RATE, YAW_RATE),
         )
         for quick, check in zip(fast, steps):
             if len(alive) == 0:
@@ -238,11 +249,11 @@ def _history_comfortable_compiled(history: np.ndarray, states: np.ndarray) -> np
 
 def _ec_features(states: np.ndarray, dx: float):
     mag = np.hypot(states[..., 5], states[..., 6])
-    acc = np.round(_sg(mag, 8, 2), 8)
+    acc = np.round(savgol(mag, 8, 2), 8)
     jerk = _jerk(mag, dx)
-    uh = _phase_unwrap(states[..., 2])
-    yaw_rate = np.round(_sg(uh, 5, 2, 1, dx), 8)
-    yaw_accel = np.round(_sg(uh, 5, 2, 2, dx), 8)
+    uh = phase_unwrap(states[..., 2])
+    yaw_rate = np.round(savgol(uh, 5, 2, 1, dx), 8)
+    yaw_accel = np.round(savgol(uh, 5, 2, 2, dx), 8)
     return acc, jerk, yaw_rate, yaw_accel
 
 
@@ -273,13 +284,13 @@ def two_frame_extended_comfort(
     if backend == "numba_steps":  # the compiled features criterion by criterion (kept for the tests)
         return _ec_compiled(mag, heading, dx, (p_acc, p_jerk, p_rate, p_yacc))
     # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
-    alive = alive[_rms(np.round(_sg(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
+    alive = alive[_rms(np.round(savgol(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
     if len(alive):
-        uh = _phase_unwrap(heading[alive])
-        keep = _rms(np.round(_sg(uh, 5, 2, 1, dx), 8) - p_rate) <= EC_YAW_RATE
+        uh = phase_unwrap(heading[alive])
+        keep = _rms(np.round(savgol(uh, 5, 2, 1, dx), 8) - p_rate) <= EC_YAW_RATE
         alive, uh = alive[keep], uh[keep]
     if len(alive):
-        keep = _rms(np.round(_sg(uh, 5, 2, 2, dx), 8) - p_yacc) <= EC_YAW_ACCEL
+        keep = _rms(np.round(savgol(uh, 5, 2, 2, dx), 8) - p_yacc) <= EC_YAW_ACCEL
         alive = alive[keep]
     if len(alive):
         alive = alive[_rms(_jerk(mag[alive], dx) - p_jerk) <= EC_JERK]
@@ -293,19 +304,19 @@ def _ec_compiled(mag: np.ndarray, heading: np.ndarray, dx: float, prev) -> np.nd
     rounding is uncertain recomputed with the numpy form); the RMS differences are numpy's, on the same values."""
     p_acc, p_jerk, p_rate, p_yacc = prev
     alive = np.arange(len(mag))
-    acc = _fast_feature(mag, lambda x: np.round(_sg(x, 8, 2), 8), 8, 2, 0, 1.0)
+    acc = _fast_feature(mag, lambda x: np.round(savgol(x, 8, 2), 8), 8, 2, 0, 1.0)
     alive = alive[_rms(acc - p_acc) <= EC_ACCELERATION]
     if len(alive):
-        uh = _phase_unwrap(heading[alive])
-        rate = _fast_feature(uh, lambda x: np.round(_sg(x, 5, 2, 1, dx), 8), 5, 2, 1, dx)
+        uh = phase_unwrap(heading[alive])
+        rate = _fast_feature(uh, lambda x: np.round(savgol(x, 5, 2, 1, dx), 8), 5, 2, 1, dx)
         keep = _rms(rate - p_rate) <= EC_YAW_RATE
         alive, uh = alive[keep], uh[keep]
     if len(alive):
-        yacc = _fast_feature(uh, lambda x: np.round(_sg(x, 5, 2, 2, dx), 8), 5, 2, 2, dx)
+        yacc = _fast_feature(uh, lambda x: np.round(savgol(x, 5, 2, 2, dx), 8), 5, 2, 2, dx)
         alive = alive[_rms(yacc - p_yacc) <= EC_YAW_ACCEL]
     if len(alive):
         # the jerk's inner smoothing R8(SG(mag; 8, 2)) is ``acc`` itself
-        jerk = _fast_feature(acc[alive], lambda x: np.round(_sg(x, 15, 2, 1, dx), 8), 15, 2, 1, dx)
+        jerk = _fast_feature(acc[alive], lambda x: np.round(savgol(x, 15, 2, 1, dx), 8), 15, 2, 1, dx)
         alive = alive[_rms(jerk - p_jerk) <= EC_JERK]
     ok = np.zeros(len(mag), dtype=bool)
     ok[alive] = True

@@ -29,15 +29,16 @@ import shapely
 
 from ...common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER, footprint_round_trip
 from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
-from ...simulation.backend import resolve_backend
 from ...simulation.pdm_simulator import simulate, simulate_with_boxes
-from ...simulation.trajectory_interpolation import _interp_linear, candidates_to_global_states, principal_value
+from ...simulation.trajectory_interpolation import interp_linear, candidates_to_global_states, principal_value
 from ..collisions import EGO_RADIUS, no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
 from ..ego_geometry import box_corners, ego_coords
-from ..pdm_scorer import _ddc, _progress, validate_candidates
+from ..pdm_scorer import driving_direction_compliance
 from ..metric_sets import V2 as _V2
 from ..scene_context import ScoringContext
+from ..scorer import MAX_CHUNK, Call, ChunkedScorer, Filtered, validate_candidates  # noqa: F401
+from .version import METRIC_SET, SCORER_VERSION
 from .comfort_v2 import history_comfortable, two_frame_extended_comfort
 
 NUM_STEPS = 41  # v2.2 observation and proposal: 0..4.0 s
@@ -48,7 +49,6 @@ LK_STEPS = int(np.ceil(2.0 / 0.1))  # 20 consecutive (non-intersection) steps
 LK_AMBIGUOUS = 1e-9  # m: compiled distances this close to the limit are re-decided by shapely
 TL_HOLD = 5  # traffic-light status of the 2 Hz frame, held for 5 steps of 0.1 s
 HISTORY_STEP_US = 100000
-MAX_CHUNK = 8192
 
 #: EPDMS weights (WeightedMetricIndex order: EP, TTC, LK, HC, EC), from the one home of the metric sets
 WEIGHTED_V2 = {**_V2.weights, **_V2.optional_weights}
@@ -171,8 +171,8 @@ def history_states(scene: MetricScene) -> Optional[np.ndarray]:
         return np.zeros((0, 11))
     kx, ky = footprint_round_trip(h[:, 1], h[:, 2], h[:, 3])
     lin = np.stack([kx, ky, h[:, 4], h[:, 5], h[:, 6], h[:, 7]])  # (6, K)
-    vals = _interp_linear(t, lin, q)  # (6, Q)
-    hi = principal_value(_interp_linear(t, np.unwrap(h[:, 3]), q))
+    vals = interp_linear(t, lin, q)  # (6, Q)
+    hi = principal_value(interp_linear(t, np.unwrap(h[:, 3]), q))
     xr, yr = footprint_round_trip(vals[0], vals[1], hi)
     out = np.zeros((len(q), 11))
     out[:, 0], out[:, 1], out[:, 2] = xr, yr, hi
@@ -206,8 +206,8 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray, backend: str = "numpy
     "numba" with the scene's raster: its exact ``contains_xy`` bits."""
     flat = pts.reshape(-1, 2)
     out = np.zeros(len(flat), dtype=bool)
-    if backend == "numba" and ctx._raster is not None and len(ctx.intersection_idx) and len(flat):
-        words = ctx._raster.membership(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]), "numba")
+    if backend == "numba" and ctx.raster is not None and len(ctx.intersection_idx) and len(flat):
+        words = ctx.raster.membership(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]), "numba")
         for i in ctx.intersection_idx:
             out |= ((words[:, i // 64] >> np.uint64(i % 64)) & np.uint64(1)).astype(bool)
         return out.reshape(pts.shape[:-1])
@@ -312,8 +312,8 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.nda
                     if len(p) == 0:
                         continue
             qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
-            if backend == "numba" and v2ctx.ctx._raster is not None:  # the scene's raster: exact contains_xy bits
-                words = v2ctx.ctx._raster.membership(qx, qy, backend="numba")[:, i // 64]
+            if backend == "numba" and v2ctx.ctx.raster is not None:  # the scene's raster: exact contains_xy bits
+                words = v2ctx.ctx.raster.membership(qx, qy, backend="numba")[:, i // 64]
                 inside = ((words >> np.uint64(i % 64)) & np.uint64(1)).astype(bool).reshape(-1, 4).any(axis=1)
             else:
                 inside = shapely.contains_xy(poly, qx, qy).reshape(-1, 4).any(axis=1)
@@ -336,10 +336,7 @@ def _lane_exceed(ctx: ScoringContext, centers: np.ndarray, backend: str) -> np.n
 
     line = ctx.centerline_xy
     lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
-    grid = getattr(ctx, "_lk_grid", None)
-    if grid is None:
-        grid = segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS)
-        ctx._lk_grid = grid
+    grid = ctx.cached("lk_segment_grid", lambda: segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS))
     x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     flags = lane_deviation_flags_grid(x, y, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid)
     exceed = flags == 1
@@ -355,10 +352,7 @@ def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray
 
         line = ctx.centerline_xy
         lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
-        grid = getattr(ctx, "_lk_grid", None)
-        if grid is None:
-            grid = segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS)
-            ctx._lk_grid = grid
+        grid = ctx.cached("lk_segment_grid", lambda: segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS))
         st = lane_keeping_status(
             centers, np.ascontiguousarray(in_inter), LK_STEPS, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid
         )
@@ -399,7 +393,8 @@ def proposal_metrics_v2(
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     in_inter = _in_intersection(ctx, coords[:, :, 4], backend)
-    ddc = _ddc(coords, oncoming & ~in_inter, backend)  # v1.1's DDC with intersection steps not counted
+    # v1.1's DDC with intersection steps not counted
+    ddc = driving_direction_compliance(coords, oncoming & ~in_inter, backend)
     n = TTC_LAST_STEP + 1
     # views of the first 32 steps, no copies (the compiled contact search reads strided arrays as well)
     ttc = time_to_collision(
@@ -413,7 +408,7 @@ def proposal_metrics_v2(
         "ttc": ttc,
         "lk": _lane_keeping(ctx, coords[:, :, 4], in_inter, backend),
         "hc": _history_comfort(v2ctx.history if with_history else None, states, backend),
-        "progress_raw": _progress(ctx, coords, backend),
+        "progress_raw": ctx.progress(coords, backend),
         "states": states,
     }
 
@@ -535,6 +530,65 @@ def epdms(metrics: Dict[str, np.ndarray], ec: Optional[np.ndarray]) -> np.ndarra
     return mult * ((wm * wa).sum(axis=1) / total)
 
 
+class EPDMScorer(ChunkedScorer):
+    """NAVSIM v2.2 EPDMS, one stage, non-reactive log replay (:class:`..scorer.Scorer`). Context:
+    :class:`V2Context`. Options: ``human_filter`` (default True: NAVSIM's ``human_penalty_filter``),
+    ``previous_states`` (41, 11) and ``previous_time_us``: the previous frame's simulated states for EC,
+    overriding ``scene.v2``'s (e.g. the states of the trajectory an agent actually chose there)."""
+
+    metric_set = METRIC_SET
+    version = SCORER_VERSION
+    per_proposal = PER_PROPOSAL
+    options = ("human_filter", "previous_states", "previous_time_us")
+
+    def prepare(self, scene: MetricScene, **options) -> V2Context:
+        return V2Context.build(scene)
+
+    def begin(self, call: Call, ctx: V2Context) -> None:
+        o = call.options
+        call.data["previous"] = previous_frame(call.scene, o.get("previous_states"), o.get("previous_time_us"))
+
+    def reference(self, call: Call, ctx: V2Context) -> Dict[str, np.ndarray]:
+        return proposal_metrics_v2(ctx, ctx.ctx.reference_poses[None], call.backend)
+
+    def chunk(self, call: Call, ctx: V2Context, candidates: np.ndarray) -> Dict[str, np.ndarray]:
+        rear, start_us = call.scene.ego.rear_axle, int(call.scene.ego.time_us)
+        poses = candidates_to_global_states(candidates, call.interval_s, rear, start_us, call.backend)
+        part = proposal_metrics_v2(ctx, poses, call.backend)
+        prev_states, ec_gap = call.data["previous"]
+        if ec_gap is not None:
+            part["ec"] = two_frame_extended_comfort(part["states"], prev_states, ec_gap, call.backend)
+        if not call.return_states:
+            del part["states"]
+        return part
+
+    def ep(self, call: Call, m: Dict[str, np.ndarray], ref: Dict[str, np.ndarray]) -> np.ndarray:
+        raw_ref, mult_ref = float(ref["progress_raw"][0]), float(multiplier_product(ref)[0])
+        return normalise_progress_v2(m["progress_raw"], multiplier_product(m), raw_ref, mult_ref)
+
+    def filter(self, call: Call, ctx: V2Context, m: Dict[str, np.ndarray]) -> Filtered:
+        out = Filtered({k: m[k].copy() for k in FILTERED})
+        scene = call.scene
+        if human_filter_applies(scene, call.options.get("human_filter", True)):
+            rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
+            hposes = candidates_to_global_states(scene.v2.human_trajectory[None], 0.5, rear, start_us, call.backend)
+            hm = self.human_metrics(call, ctx, hposes)
+            out.human, out.names = apply_human_filter(m, hm)
+        return out
+
+    def human_metrics(self, call: Call, ctx: V2Context, hposes: np.ndarray) -> Dict[str, np.ndarray]:
+        """The human trajectory's own metrics (NAVSIM passes no past trajectory here: no history comfort)."""
+        return proposal_metrics_v2(ctx, hposes, call.backend, with_history=False)
+
+    def result(self, call: Call, m: Dict[str, np.ndarray], ref: Dict[str, np.ndarray], f: Filtered) -> EPDMScores:
+        refd = {k: float(ref[k][0]) for k in PER_PROPOSAL}
+        return final_scores(m, m.get("ec"), f.unfiltered, f.human, refd, f.names, m.get("states"), call.t0)
+
+
+#: the v2 log-replay scorer (it keeps no per-call state: one object serves every scene and thread)
+EPDM_SCORER = EPDMScorer()
+
+
 def score_candidates_v2(
     scene: MetricScene,
     candidates,
@@ -546,42 +600,22 @@ def score_candidates_v2(
     previous_states: Optional[np.ndarray] = None,
     previous_time_us: Optional[int] = None,
 ) -> EPDMScores:
-    """NAVSIM v2.2 EPDMS (one stage, non-reactive log replay) of (N, T, 3) ego-frame candidates.
+    """NAVSIM v2.2 EPDMS (one stage, non-reactive log replay) of (N, T, 3) ego-frame candidates:
+    :meth:`EPDMScorer.score` of :data:`EPDM_SCORER`.
 
     Equal to NAVSIM v2.2 ``pdm_score`` with ``PDMScorer(PDMScorerConfig(human_penalty_filter=True))`` and
     ``LogReplayTrafficAgents``, per candidate submitted alone, followed by ``compute_final_scores`` (EC from
     ``scene.v2.previous_states`` when the scene has a previous frame). ``human_filter=False`` turns the
     filter off (NAVSIM's ``human_penalty_filter`` None / False). ``previous_states`` (41, 11) and
-    ``previous_time_us``: the previous frame's simulated states for EC, overriding ``scene.v2``'s (e.g. the
-    states of the trajectory an agent actually chose there)."""
-    arr = validate_candidates(candidates, interval_s)
-    backend = resolve_backend(backend)
-    t0 = time.perf_counter()
-    v2ctx = context if context is not None else V2Context.build(scene)
-    rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
-    ref = proposal_metrics_v2(v2ctx, v2ctx.ctx.reference_poses[None], backend)
-    raw_ref, mult_ref = float(ref["progress_raw"][0]), float(multiplier_product(ref)[0])
-    v2 = scene.v2
-    prev_states, ec_gap = previous_frame(scene, previous_states, previous_time_us)
-    parts, ec_parts = [], []
-    for lo in range(0, len(arr), MAX_CHUNK):
-        poses = candidates_to_global_states(arr[lo : lo + MAX_CHUNK], float(interval_s), rear, start_us, backend)
-        part = proposal_metrics_v2(v2ctx, poses, backend)
-        if ec_gap is not None:
-            ec_parts.append(two_frame_extended_comfort(part["states"], prev_states, ec_gap, backend))
-        if not return_states:
-            part["states"] = part["states"][:, :0]
-        parts.append(part)
-    m = {k: np.concatenate([p[k] for p in parts]) for k in PER_PROPOSAL}
-    states = np.concatenate([p["states"] for p in parts])
-    ec = np.concatenate(ec_parts) if ec_parts else None
-    m["ep"] = normalise_progress_v2(m["progress_raw"], multiplier_product(m), raw_ref, mult_ref)
-    unfiltered = {k: m[k].copy() for k in FILTERED}
-    human: Dict[str, float] = {}
-    filtered: List[str] = []
-    if human_filter_applies(scene, human_filter):
-        hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
-        hm = proposal_metrics_v2(v2ctx, hposes, backend, with_history=False)  # NAVSIM passes no past here
-        human, filtered = apply_human_filter(m, hm)
-    refd = {k: float(ref[k][0]) for k in PER_PROPOSAL}
-    return final_scores(m, ec, unfiltered, human, refd, filtered, states if return_states else None, t0)
+    ``previous_time_us``: the previous frame's simulated states for EC, overriding ``scene.v2``'s."""
+    return EPDM_SCORER.score(
+        scene,
+        candidates,
+        interval_s,
+        context=context,
+        backend=backend,
+        return_states=return_states,
+        human_filter=human_filter,
+        previous_states=previous_states,
+        previous_time_us=previous_time_us,
+    )

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Dict, List, Optional
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -37,23 +37,17 @@ from ...simulation.traffic_idm import (
     simulate_idm,
 )
 from ...simulation.trajectory_interpolation import candidates_to_global_states
-from ..pdm_scorer import validate_candidates
 from ..scene_context import ScoringContext
+from ..scorer import Call, validate_candidates
 from .comfort_v2 import two_frame_extended_comfort
 from .epdms import (
-    FILTERED,
-    apply_human_filter,
-    human_filter_applies,
-    final_scores,
-    previous_frame,
-    MAX_CHUNK,
     PER_PROPOSAL,
+    EPDMScorer,
     EPDMScores,
     V2Context,
     ego_box_at_start,
+    final_scores,
     history_states,
-    multiplier_product,
-    normalise_progress_v2,
     proposal_metrics_v2,
     red_light_steps,
 )
@@ -103,6 +97,88 @@ class ReactiveWorld:
         )
 
 
+class ReactiveEPDMScorer(EPDMScorer):
+    """NAVSIM v2.2 EPDMS with reactive IDM traffic (:class:`..scorer.Scorer`). Context: :class:`ReactiveWorld`
+    (``prepare(scene, lane_graph=...)``; :meth:`score` builds it from its ``lane_graph`` option when no context
+    is given). Options as :class:`.epdms.EPDMScorer`, plus ``lane_graph`` and ``shortcut`` (default True:
+    candidates whose ego never comes near an IDM agent's corridor nor takes an agent beyond the radius share
+    the ego-free IDM world, ``ReactiveWorld.shared_mask``, and are scored together in it; False simulates every
+    candidate). ``reference`` of the result: (N,) arrays (the reference is scored in each candidate's world).
+
+    The orchestration differs from the chunked one in its middle only (each candidate's own IDM world, EC on
+    all states at once); validation, the previous frame, EP, the human filter and the result are the shared
+    steps."""
+
+    options = EPDMScorer.options + ("lane_graph", "shortcut")
+
+    def prepare(self, scene: MetricScene, lane_graph: Optional[LaneGraph] = None, **options) -> "ReactiveWorld":
+        if lane_graph is None:
+            raise ValueError(f"scene {scene.token}: reactive scoring needs the scene's lane graph (lane_graph=)")
+        return ReactiveWorld(scene, lane_graph)
+
+    def prepare_options(self, options: Dict) -> Dict:
+        return {"lane_graph": options.get("lane_graph")}
+
+    def human_metrics(self, call: Call, w: "ReactiveWorld", hposes: np.ndarray) -> Dict[str, np.ndarray]:
+        """The human trajectory scored alone in the IDM world driven against the human's own states."""
+        hstates = simulate(hposes, w.base.start_state, call.backend)
+        return proposal_metrics_v2(w.context_for(hstates[0]), hposes, call.backend, with_history=False)
+
+    def score(
+        self,
+        scene: MetricScene,
+        candidates,
+        interval_s: float,
+        *,
+        context: Optional["ReactiveWorld"] = None,
+        backend: Optional[str] = None,
+        return_states: bool = False,
+        **options,
+    ) -> EPDMScores:
+        arr = validate_candidates(candidates, interval_s)
+        call = Call(scene, arr, float(interval_s), resolve_backend(backend), bool(return_states), options, None, 0.0)
+        self.check_options(call)
+        call.t0 = time.perf_counter()
+        w = context if context is not None else self.prepare(scene, **self.prepare_options(options))
+        self.begin(call, w)
+        base, backend = w.base, call.backend
+        poses = candidates_to_global_states(arr, call.interval_s, scene.ego.rear_axle, int(scene.ego.time_us), backend)
+        states = simulate(poses, base.start_state, backend)
+        ref_poses = base.reference_poses[None]
+        N = len(arr)
+        per: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL + ("ep",)}
+        refs: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL}
+
+        def _store(rows: np.ndarray, m: Dict[str, np.ndarray]) -> None:  # m: reference first, then ``rows``
+            ref = {k: m[k][:1] for k in PER_PROPOSAL}
+            cand = {k: m[k][1:] for k in PER_PROPOSAL}
+            ep = self.ep(call, cand, ref)
+            for k in PER_PROPOSAL:
+                per[k][rows] = cand[k]
+                refs[k][rows] = ref[k][0]
+            per["ep"][rows] = ep
+
+        shared = w.shared_mask(states) if options.get("shortcut", True) and N else np.zeros(N, dtype=bool)
+        rows = np.flatnonzero(shared)
+        if len(rows):  # one world for all of them: scored together, the reference once
+            ctx, _ = w.ego_free()
+            for lo in range(0, len(rows), self.max_chunk):
+                part = rows[lo : lo + self.max_chunk]
+                _store(part, proposal_metrics_v2(ctx, np.concatenate([ref_poses, poses[part]]), backend))
+        for i in np.flatnonzero(~shared):
+            m = proposal_metrics_v2(w.context_for(states[i]), np.concatenate([ref_poses, poses[i : i + 1]]), backend)
+            _store(np.array([i]), m)
+        f = self.filter(call, w, per)
+        prev_states, ec_gap = call.data["previous"]
+        ec = two_frame_extended_comfort(states, prev_states, ec_gap) if ec_gap is not None else None
+        kept = states if return_states else None
+        return final_scores(per, ec, f.unfiltered, f.human, refs, f.names, kept, call.t0)
+
+
+#: the v2 reactive scorer (it keeps no per-call state; each thread needs its own ReactiveWorld)
+REACTIVE_EPDM_SCORER = ReactiveEPDMScorer()
+
+
 def score_candidates_v2_reactive(
     scene: MetricScene,
     candidates,
@@ -117,53 +193,20 @@ def score_candidates_v2_reactive(
     shortcut: bool = True,
 ) -> EPDMScores:
     """NAVSIM v2.2 ``pdm_score`` with ``NavsimIDMTrafficAgents`` (+ ``compute_final_scores``) of (N, T, 3)
-    ego-frame candidates, each submitted alone. Same fields and EC handling as ``score_candidates_v2``;
-    ``lane_graph``: the lanes the IDM agents drive on (scenes.lane_graph). ``reference``: (N,) arrays (the
-    reference is scored once per candidate, in that candidate's IDM world). ``shortcut``: candidates whose
-    ego never comes near an IDM agent's corridor nor takes an agent beyond the radius share the ego-free IDM
-    world (``ReactiveWorld.shared_mask``) and are scored together in it; False simulates every candidate."""
-    arr = validate_candidates(candidates, interval_s)
-    backend = resolve_backend(backend)
-    t0 = time.perf_counter()
-    w = world if world is not None else ReactiveWorld(scene, lane_graph)
-    base = w.base
-    rear, start_us = scene.ego.rear_axle, int(scene.ego.time_us)
-    v2 = scene.v2
-    prev_states, ec_gap = previous_frame(scene, previous_states, previous_time_us)
-
-    poses = candidates_to_global_states(arr, float(interval_s), rear, start_us, backend)
-    states = simulate(poses, base.start_state, backend)
-    ref_poses = base.reference_poses[None]
-    N = len(arr)
-    per: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL + ("ep",)}
-    refs: Dict[str, np.ndarray] = {k: np.zeros(N) for k in PER_PROPOSAL}
-
-    def _store(rows: np.ndarray, m: Dict[str, np.ndarray]) -> None:  # m: reference first, then ``rows``
-        mult = multiplier_product(m)
-        ep = normalise_progress_v2(m["progress_raw"][1:], mult[1:], float(m["progress_raw"][0]), float(mult[0]))
-        for k in PER_PROPOSAL:
-            per[k][rows] = m[k][1:]
-            refs[k][rows] = m[k][0]
-        per["ep"][rows] = ep
-
-    shared = w.shared_mask(states) if shortcut and N else np.zeros(N, dtype=bool)
-    rows = np.flatnonzero(shared)
-    if len(rows):  # one world for all of them: scored together, the reference once
-        ctx, _ = w.ego_free()
-        for lo in range(0, len(rows), MAX_CHUNK):
-            part = rows[lo : lo + MAX_CHUNK]
-            _store(part, proposal_metrics_v2(ctx, np.concatenate([ref_poses, poses[part]]), backend))
-    for i in np.flatnonzero(~shared):
-        m = proposal_metrics_v2(w.context_for(states[i]), np.concatenate([ref_poses, poses[i : i + 1]]), backend)
-        _store(np.array([i]), m)
-    m = per
-    unfiltered = {k: m[k].copy() for k in FILTERED}
-    human: Dict[str, float] = {}
-    filtered: List[str] = []
-    if human_filter_applies(scene, human_filter):
-        hposes = candidates_to_global_states(v2.human_trajectory[None], 0.5, rear, start_us, backend)
-        hstates = simulate(hposes, base.start_state, backend)
-        hm = proposal_metrics_v2(w.context_for(hstates[0]), hposes, backend, with_history=False)
-        human, filtered = apply_human_filter(m, hm)
-    ec = two_frame_extended_comfort(states, prev_states, ec_gap) if ec_gap is not None else None
-    return final_scores(m, ec, unfiltered, human, refs, filtered, states if return_states else None, t0)
+    ego-frame candidates, each submitted alone: :meth:`ReactiveEPDMScorer.score` of
+    :data:`REACTIVE_EPDM_SCORER`. Same fields and EC handling as ``score_candidates_v2``; ``lane_graph``: the
+    lanes the IDM agents drive on (scenes.lane_graph); ``world``: the scene's :class:`ReactiveWorld` (built when
+    None); ``shortcut``: see :class:`ReactiveEPDMScorer`."""
+    return REACTIVE_EPDM_SCORER.score(
+        scene,
+        candidates,
+        interval_s,
+        context=world,
+        backend=backend,
+        return_states=return_states,
+        lane_graph=lane_graph,
+        human_filter=human_filter,
+        previous_states=previous_states,
+        previous_time_us=previous_time_us,
+        shortcut=shortcut,
+    )
