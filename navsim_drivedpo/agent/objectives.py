@@ -39,6 +39,7 @@ from typing import Any, ClassVar, Dict, List, Optional
 import torch
 from torch import Tensor, nn
 
+from ..scoring.metric_sets import V1_1
 from ..losses import (
     DistillationConfig,
     SafetyDPOConfig,
@@ -66,7 +67,7 @@ __all__ = [
 
 #: the YAML ``loss:`` values
 LOSSES = ("distill", "dpo", "score")
-_REQUIRED_SCORES = ("nc", "dac", "ep", "ttc", "c")  # the PDMS inputs
+_REQUIRED_SCORES = V1_1.score_inputs  # the PDMS inputs: nc, dac, ep, ttc, c
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,7 @@ import torch
 from torch import Tensor
 
 from ..anchors.resample import interpolation_matrix, resample_poses
-from ..scoring.metric_sets import get_metric_set
-from ..scoring.metrics import PDMS_INPUTS
-from ..scoring.metrics import SCORE_KEYS as _SCORE_KEYS
+from ..scoring.metric_sets import SCORE_KEY, SCORE_TARGET, V1_1, get_metric_set
 from ._navsim import AbstractTargetBuilder
 
 __all__ = ["TrajectoryTargetBuilder", "ScoreTargetBuilder", "SCORE_KEYS", "open_pdms_cache"]
@@ -40,8 +38,7 @@ __all__ = ["TrajectoryTargetBuilder", "ScoreTargetBuilder", "SCORE_KEYS", "open_
 #: sub-score keys of a score source row, in NAVSIM v1.1 PDMResults terms: no-at-fault collisions,
 #: drivable-area compliance, driving-direction compliance, ego progress, time to collision,
 #: comfort, and the PDM score
-SCORE_KEYS = _SCORE_KEYS  # scoring.metrics
-_REQUIRED = PDMS_INPUTS
+SCORE_KEYS = V1_1.names + (SCORE_KEY,)  # scoring.metric_sets
 
 
 class TrajectoryTargetBuilder(AbstractTargetBuilder):
@@ -176,8 +173,8 @@ class ScoreTargetBuilder(AbstractTargetBuilder):
             raise KeyError(f"no per-anchor PDM scores for token {token!r} in {self._describe()}")
         out: Dict[str, Tensor] = {}
         ms = self._metric_set(row)
-        required = _REQUIRED if ms.name == "v1.1" else ms.score_inputs
-        keys = SCORE_KEYS if ms.name == "v1.1" else ms.names + (ms.score_name, "pdms")
+        required = ms.score_inputs
+        keys = ms.names + tuple(dict.fromkeys((ms.score_name, SCORE_KEY)))  # v1.1: its names + pdms
         for key in keys:
             if key not in row or row[key] is None:
                 if key in required:
@@ -192,8 +189,8 @@ class ScoreTargetBuilder(AbstractTargetBuilder):
                     f"{self.num_anchors} anchors ({self._describe()}; scores computed for another vocabulary?)"
                 )
             out[f"score_{key}"] = torch.from_numpy(arr.copy())
-        if "score_pdms" not in out:
-            out["score_pdms"] = ms.score({k: out[f"score_{k}"] for k in required})
+        if SCORE_TARGET not in out:
+            out[SCORE_TARGET] = ms.score({k: out[f"score_{k}"] for k in required})
         return out
 
     def _metric_set(self, row: Any):

@@ -22,6 +22,8 @@ from typing import Dict, Optional
 import numpy as np
 import torch
 
+from ..scoring.metric_sets import SCORE_KEY, V1_1
+
 __all__ = ["bench_agent"]
 
 
@@ -37,15 +39,9 @@ class _RandomScores:
             r.random(self.n),
             r.choice([0, 1], self.n),
         )
-        return {
-            "nc": nc,
-            "dac": dac,
-            "ddc": np.ones(self.n),
-            "ep": ep,
-            "ttc": ttc,
-            "c": np.ones(self.n),
-            "pdms": nc * dac * (5 * ep + 5 * ttc + 2) / 12,
-        }
+        row = {"nc": nc, "dac": dac, "ddc": np.ones(self.n), "ep": ep, "ttc": ttc, "c": np.ones(self.n)}
+        row[SCORE_KEY] = V1_1.score(row)
+        return row
 
 
 def _timeit(fn, reps: int) -> float:

@@ -33,7 +33,7 @@ import numpy as np
 from ..anchors.vocabulary import VOCABULARY_HASH_DEFINITION, VocabularyError, validate_vocabulary, vocabulary_hash
 from ..common.atomic import TMP_PREFIX, atomic_write_bytes, fsync_dir  # noqa: F401  (re-exported)
 from ..common.errors import VocabularyMismatchError
-from ..scoring import metrics as _metrics
+from ..scoring.metric_sets import TAU, V1_1
 from .packing import PACKING_V1_1, SNAP_TOL, Packing, PackError, header_metric_set, packing_for  # noqa: F401
 
 FORMAT_NAME = "drivedpo-pdms-cache"
@@ -46,18 +46,18 @@ LOCK_NAME = ".lock"  # advisory lock held by a writer (flock); empty file
 DEFAULT_SHARD_SIZE = 128
 BYTES_PER_ANCHOR = 3
 EP_SCALE = 65535
-PDMS_TAU = 0.3
-PDMS_FORMULA = _metrics.FORMULA
+PDMS_TAU = TAU  # scoring.metric_sets
+PDMS_FORMULA = V1_1.formula
 #: bound on |PDMS(quantised EP) - PDMS(EP)|: 5/12 of half an EP quantum
-PDMS_QUANT_BOUND = 5.0 / 12.0 * 0.5 / EP_SCALE
+PDMS_QUANT_BOUND = PACKING_V1_1.score_bound
 #: the bound the cache promises (issue 5); PDMS_QUANT_BOUND is far below it
 PDMS_MAX_ERROR = 1e-3
 
-#: our metric names, in storage/report order; NAVSIM v1.1 PDMResults / GTRS pickle names (scoring.metrics).
+#: our metric names, in storage/report order; NAVSIM v1.1 PDMResults / GTRS pickle names (scoring.metric_sets).
 #: These module constants describe the v1.1 packing (every cache without a ``metric_set`` header field); the
 #: packing of each metric set is a :class:`~.packing.Packing` (``packing_for(name)``, v2 there).
-METRICS = _metrics.NAMES
-NAVSIM_METRIC_NAMES = _metrics.NAVSIM_NAMES
+METRICS = V1_1.names
+NAVSIM_METRIC_NAMES = V1_1.navsim_names
 #: allowed values of the discrete metrics
 DISCRETE_VALUES = dict(PACKING_V1_1.discrete_values)
 #: bit offset and width of each discrete metric in the flags byte
@@ -197,8 +197,8 @@ def unpack_flags(
 
 
 def pdms(nc, dac, ep, ttc, c):
-    """NAVSIM v1.1 PDM score from sub-scores (arrays broadcast): :func:`navsim_drivedpo.scoring.metrics.pdms`."""
-    return _metrics.pdms(*(np.asarray(v) for v in (nc, dac, ep, ttc, c)))
+    """NAVSIM v1.1 PDM score from sub-scores (arrays broadcast): ``scoring.metric_sets.V1_1.score``."""
+    return V1_1.score({k: np.asarray(v) for k, v in zip(V1_1.score_inputs, (nc, dac, ep, ttc, c))})
 
 
 # --------------------------------------------------------------------------------------------- files

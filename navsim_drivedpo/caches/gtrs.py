@@ -21,6 +21,7 @@ from ..common.safe_pickle import RestrictedUnpickler as _Restricted
 from ..common.safe_pickle import UnsafePickleError  # noqa: F401  (re-exported: the one class)
 from .builder import BuildReport, CacheWriter
 from .format import DEFAULT_SHARD_SIZE, CacheError, PackError, as_anchors, atomic_write_bytes, make_header, plan_shards
+from ..scoring.metric_sets import METRIC_SETS
 from .packing import PACKING_V1_1, Packing, packing_for
 
 #: the data builtins a score pickle may construct (also under Python 2's ``__builtin__`` name)
@@ -174,10 +175,12 @@ def _pack_entry(entry: Any, n: int, packing: Packing = PACKING_V1_1):
     missing = [names[m] for m in packing.metrics if names[m] not in entry]
     if missing:
         hint = ""
-        if packing is PACKING_V1_1 and "comfort" in missing and "history_comfort" in entry:
-            hint = " (a NAVSIM v2 EPDMS pickle: it has history_comfort, not v1.1 comfort; import with --metric-set v2)"
-        elif packing is not PACKING_V1_1 and "comfort" in entry and "lane_keeping" not in entry:
-            hint = " (a NAVSIM v1.1 PDMS pickle: it has comfort and no lane_keeping; import with --metric-set v1.1)"
+        for other in METRIC_SETS.values():  # the entry has another set's own names: say which set to import with
+            own = [k for k in other.navsim_names.values() if k not in names.values()]
+            if other is not packing.metric_set and own and any(k in entry for k in own):
+                has = ", ".join(k for k in own if k in entry)
+                hint = f" (a NAVSIM {other.name} {other.score_label} pickle: it has {has}; import with "
+                hint += f"--metric-set {other.name})"
         return None, f"missing metric(s) {missing}{hint}"
     try:
         scores = {m: np.asarray(entry[names[m]]) for m in packing.metrics}

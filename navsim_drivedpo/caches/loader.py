@@ -16,6 +16,7 @@ from typing import Any, Dict, Iterable, List, Optional, Tuple
 
 import numpy as np
 
+from ..scoring.metric_sets import SCORE_KEY
 from .format import (
     HEADER_NAME,
     INDEX_NAME,
@@ -221,7 +222,7 @@ class PDMSCache:
         """Stacked sub-scores for a batch of tokens: dict of (B, N) arrays (same keys as :meth:`get`)."""
         packed = [self.get_packed(t) for t in tokens]
         if not packed:
-            score_keys = (self.packing.metric_set.score_name, "pdms")
+            score_keys = tuple(dict.fromkeys((self.packing.metric_set.score_name, SCORE_KEY)))
             return {k: np.zeros((0, self.num_anchors), dtype) for k in self.packing.metrics + score_keys}
         return self.packing.unpack(np.stack([p[0] for p in packed]), np.stack([p[1] for p in packed]), dtype)
 

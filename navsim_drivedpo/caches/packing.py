@@ -22,7 +22,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..scoring.metric_sets import MetricSet, get_metric_set
+from ..scoring.metric_sets import SCORE_KEY, MetricSet, get_metric_set
 
 #: numeric tolerance when snapping a float to its discrete set (values come from float32 pickles too)
 SNAP_TOL = 1e-6
@@ -195,7 +195,7 @@ class Packing:
         score = self.metric_set.score(out)
         res = {m: out[m].astype(dtype, copy=False) for m in self.metrics}
         res[self.metric_set.score_name] = np.asarray(score).astype(dtype, copy=False)
-        res["pdms"] = res[self.metric_set.score_name]
+        res[SCORE_KEY] = res[self.metric_set.score_name]
         return res
 
 

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from ..scoring.metric_sets import V1_1
 from ..scoring.pdm_scorer import PDMScores
 
 SCORER_VERSION = "fake-hash-v1"
@@ -42,7 +43,7 @@ def fake_scores(token: str, candidates: np.ndarray) -> FakeScores:
     c = (u[4] >= 0.1).astype(np.float64)
     ep = np.where(u[5] < 0.05, 0.0, np.where(u[5] > 0.97, 1.0, u[6]))
     ep = np.where(nc * dac == 0, 0.0, ep)
-    score = nc * dac * (5 * ep + 5 * ttc + 2 * c) / 12
+    score = V1_1.score({"nc": nc, "dac": dac, "ep": ep, "ttc": ttc, "c": c})
     progress_raw = ep * 40.0
     return FakeScores(nc, dac, ddc, ep, ttc, c, score, progress_raw)
 

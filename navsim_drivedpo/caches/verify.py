@@ -7,6 +7,7 @@ from typing import Any, Dict, List, Optional
 
 import numpy as np
 
+from ..scoring.metric_sets import SCORE_KEY
 from .format import (
     BYTES_PER_ANCHOR,
     HEADER_NAME,
@@ -182,7 +183,7 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
         for m, bit in pk.word_bits.items():
             counts[m] += np.bincount(((ep >> bit) & 1).reshape(-1), minlength=2)[:2]
         ep_hist += np.bincount((ep & ep_scale).reshape(-1), minlength=ep_scale + 1)
-        p = pk.unpack(flags, ep)["pdms"]
+        p = pk.unpack(flags, ep)[SCORE_KEY]
         below += int((p < tau).sum())
         pdms_sum += float(p.sum())
         best = p.max(axis=1)

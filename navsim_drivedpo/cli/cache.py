@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import sys
 
+from ..scoring.metric_sets import TAU as PDMS_TAU  # imports no numpy
 from .arg_types import finite_float, positive_int
 from .exit_codes import FAILURE, OK
 
 MAX_LISTED = 20
-#: parser defaults, restated here so that building the parser imports no numpy; tests/cli checks them against
-#: ``caches.format.DEFAULT_SHARD_SIZE`` / ``PDMS_TAU``
+#: parser default, restated here so that building the parser imports no numpy; tests/cli checks it against
+#: ``caches.format.DEFAULT_SHARD_SIZE``
 DEFAULT_SHARD_SIZE = 128
-PDMS_TAU = 0.3
 
 
 def _print_failures(failed, out=sys.stderr) -> None:

@@ -8,6 +8,7 @@ and writes every metric of their result (:data:`V2_FILE_KEYS`, docs/cli.md)."""
 from __future__ import annotations
 
 from .arg_types import finite_float
+from ..scoring.metric_sets import SCORE_COLUMN, V2
 from .exit_codes import OK
 
 #: the pose interval ``--interval`` accepts (s): NAVSIM's are 0.1 and 0.5 s; below 1 ms or above 10 s a candidate is
@@ -16,12 +17,12 @@ MIN_INTERVAL_S = 0.001
 MAX_INTERVAL_S = 10.0
 
 #: per-candidate arrays of a v2 score file, in NAVSIM v2.2's ``PDMResults`` order (EC NaN without a previous frame)
-V2_METRICS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+V2_METRICS = V2.results_order + tuple(V2.optional)
 #: every per-candidate array of a v2 score file; besides: ``unfiltered_<metric>`` (before the human-agent filter),
 #: ``human_<metric>`` (the human trajectory's own, when the filter ran), ``reference_<metric>`` (PDM-Closed's: a
 #: scalar, or one per candidate with reactive traffic), ``filtered`` (the metric names the filter reset),
 #: ``metric_set`` "v2", ``traffic``, ``human_filter``, ``seconds``
-V2_FILE_KEYS = V2_METRICS + ("score", "progress_raw")
+V2_FILE_KEYS = V2_METRICS + (SCORE_COLUMN, "progress_raw")
 TRAFFIC = ("non_reactive", "reactive")
 
 
@@ -138,8 +139,8 @@ def _score_v2(a) -> int:
     reset = f", reset {', '.join(m.upper() for m in res.filtered)}" if res.filtered else ""
     ec = "" if np.isfinite(res.ec).any() else "; EC nan: no previous frame, left out of EPDMS"
     print(f"human-agent filter {note}{reset}{ec}")
-    names = [m.upper() for m in V2_METRICS] + ["EPDMS"]
-    means = [float(np.mean(getattr(res, k))) for k in V2_METRICS + ("score",)]
+    names = [V2.short_name(m) for m in V2_METRICS + (SCORE_COLUMN,)]
+    means = [float(np.mean(getattr(res, k))) for k in V2_METRICS + (SCORE_COLUMN,)]
     print("      " + " ".join(f"{n:>6}" for n in names))
     print("mean  " + " ".join(f"{v:6.4f}" if np.isfinite(v) else f"{'nan':>6}" for v in means))
     return OK

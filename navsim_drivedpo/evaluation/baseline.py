@@ -5,8 +5,10 @@ from __future__ import annotations
 import os
 from typing import Dict, List, Sequence, Tuple
 
-#: the metrics averaged by :func:`mean_scores`
-MEAN_KEYS: Tuple[str, ...] = ("nc", "dac", "ddc", "ep", "ttc", "c", "score")
+from ..scoring.metric_sets import SCORE_COLUMN, V1_1
+
+#: the metrics averaged by :func:`mean_scores`: v1.1's metrics and its score (scoring.metric_sets)
+MEAN_KEYS: Tuple[str, ...] = V1_1.names + (SCORE_COLUMN,)
 
 
 def pdm_closed_scores(scenes_dir: str, split: str = "test", progress: bool = False):

@@ -46,6 +46,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import pandas as pd
 
+from ..scoring.metric_sets import DEFAULT_METRIC_SET, METRIC_SETS
+from ..scoring.metric_sets import V1_1 as _V1_1
 from ..scoring.metric_sets import V2 as _V2
 from .common import SceneEntry, atomic_write_text, select_scenes
 
@@ -65,50 +67,16 @@ __all__ = [
     "read_scores_csv",
 ]
 
-METRIC_COLUMNS = [
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "comfort",
-    "driving_direction_compliance",
-    "score",
-]
+#: NAVSIM v1.1 ``run_pdm_score.py`` metric columns (the PDMResults fields, then score) and the v2 one-stage ones
+#: (PDMResults, EC, score), from the one home of the metric sets (``scoring.metric_sets``)
+METRIC_COLUMNS = list(_V1_1.navsim_columns)
 NAVSIM_COLUMNS = ["token", "valid"] + METRIC_COLUMNS  # run_pdm_score.py: asdict(PDMResults) after token, valid
 COLUMNS = NAVSIM_COLUMNS + ["family"]
-SHORT_NAMES = {
-    "no_at_fault_collisions": "NC",
-    "drivable_area_compliance": "DAC",
-    "ego_progress": "EP",
-    "time_to_collision_within_bound": "TTC",
-    "comfort": "C",
-    "driving_direction_compliance": "DDC",
-    "score": "PDMS",
-}
-_FROM_SCORER = {
-    "no_at_fault_collisions": "nc",
-    "drivable_area_compliance": "dac",
-    "ego_progress": "ep",
-    "time_to_collision_within_bound": "ttc",
-    "comfort": "c",
-    "driving_direction_compliance": "ddc",
-    "score": "score",
-}
-#: NAVSIM v2 ``PDMResults`` columns + EC and score, in ``run_pdm_score_one_stage.py``'s order (the PDMResults
-#: field order: the multiplicative metrics NC, DAC, DDC, TLC, then EP, TTC, LK, HC)
-_V2_RESULTS_ORDER = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
-METRIC_COLUMNS_V2 = [_V2.navsim_names[m] for m in _V2_RESULTS_ORDER] + [_V2.optional["ec"], "score"]
+#: NAVSIM column -> table label (NC, ..., PDMS / EPDMS)
+SHORT_NAMES = _V1_1.column_short_names
+METRIC_COLUMNS_V2 = list(_V2.navsim_columns)
 NAVSIM_COLUMNS_V2 = ["token", "valid"] + METRIC_COLUMNS_V2
-SHORT_NAMES_V2 = {
-    **SHORT_NAMES,
-    "traffic_light_compliance": "TLC",
-    "lane_keeping": "LK",
-    "history_comfort": "HC",
-    "two_frame_extended_comfort": "EC",
-    "score": "EPDMS",
-}
-_FROM_SCORER_V2 = {_V2.navsim_names[m]: m for m in _V2_RESULTS_ORDER}
-_FROM_SCORER_V2.update({_V2.optional["ec"]: "ec", "score": "score"})
+SHORT_NAMES_V2 = _V2.column_short_names
 
 
 @dataclass(frozen=True)
@@ -131,11 +99,11 @@ class TableSpec:
 
 
 TABLES = {
-    "v1.1": TableSpec("v1.1", METRIC_COLUMNS, SHORT_NAMES, _FROM_SCORER, "average"),
-    "v2": TableSpec("v2", METRIC_COLUMNS_V2, SHORT_NAMES_V2, _FROM_SCORER_V2, "average_all_frames"),
+    ms.name: TableSpec(ms.name, list(ms.navsim_columns), ms.column_short_names, ms.field_of_column, ms.average_row)
+    for ms in METRIC_SETS.values()
 }
 #: the rows that are aggregates, not tokens (both sets')
-AVERAGE_TOKENS = ("average", "average_all_frames")
+AVERAGE_TOKENS = tuple(ms.average_row for ms in METRIC_SETS.values())
 
 
 def table_spec(metric_set: Any = None) -> TableSpec:
@@ -365,8 +333,15 @@ def write_run_files(
 
 
 def csv_metric_set(df: pd.DataFrame) -> str:
-    """``"v2"`` for a table with NAVSIM v2's columns (``lane_keeping``), else ``"v1.1"``."""
-    return "v2" if "lane_keeping" in df.columns and "comfort" not in df.columns else "v1.1"
+    """The metric set of a score table: a set other than the default v1.1 when the table has a column only that set
+    has (v2: ``lane_keeping``, ...) and none only another set has (v1.1: ``comfort``); else ``"v1.1"``."""
+    cols = set(df.columns)
+    for ms in METRIC_SETS.values():
+        others = set().union(*(o.navsim_columns for o in METRIC_SETS.values() if o is not ms)) - set(ms.navsim_columns)
+        own = set(ms.navsim_columns) - set().union(*(o.navsim_columns for o in METRIC_SETS.values() if o is not ms))
+        if ms.name != DEFAULT_METRIC_SET and own & cols and not others & cols:
+            return ms.name
+    return DEFAULT_METRIC_SET
 
 
 def read_scores_csv(path: str) -> pd.DataFrame:

@@ -37,7 +37,14 @@ import pandas as pd
 
 from ..scoring.metric_sets import V2 as _V2
 from .evaluate import SHORT_NAMES_V2, Failure, _agent_name, call_agent, trajectory_array, write_run_files
-from .two_stage import METRIC_COLUMNS, SUMMARY_TOKENS, compute_final_scores, create_scene_aggregators, stage_table
+from .two_stage import (
+    EC_COLUMN,
+    METRIC_COLUMNS,
+    SUMMARY_TOKENS,
+    compute_final_scores,
+    create_scene_aggregators,
+    stage_table,
+)
 from .two_stage_mapping import Mapping, resolve_frames, stage_of_tokens
 
 __all__ = [
@@ -53,10 +60,10 @@ __all__ = [
 #: ``.non_reactive`` = log_replay_traffic_agents); run_pdm_score.py uses the reactive one for both stages
 TRAFFIC_POLICIES = ("reactive", "non_reactive")
 #: PDMResults metric name -> EPDMScores field (the one home of the names is scoring/metric_sets.py)
-_FIELD_OF = {_V2.navsim_names[m]: m for m in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")}
-#: the weighted metrics in WeightedMetricIndex order (EP, TTC, LK, HC, EC) and their weights
-_WEIGHTED = ("ep", "ttc", "lk", "hc")
-WEIGHTS = np.array([_V2.weights[m] for m in _WEIGHTED] + [_V2.optional_weights["ec"]], dtype=np.float64)
+_FIELD_OF = {_V2.navsim_names[m]: m for m in _V2.results_order}
+#: the weighted metrics in WeightedMetricIndex order (EP, TTC, LK, HC, then EC) and their weights
+_WEIGHTED = _V2.weighted
+WEIGHTS = np.array([_V2.weights[m] for m in _WEIGHTED] + list(_V2.optional_weights.values()), dtype=np.float64)
 ONE_STAGE_SCORE = "epdms_one_stage"  # our extra column: the frame's EPDMS before the two-frame EC
 
 
@@ -103,8 +110,8 @@ def frame_row(
     }
     for col, key in _FIELD_OF.items():
         row[col] = float(getattr(s, key)[0])
-    row["multiplicative_metrics_prod"] = float(s.nc[0] * s.dac[0] * s.ddc[0] * s.tlc[0])
-    row["weighted_metrics"] = np.array([float(getattr(s, m)[0]) for m in _WEIGHTED] + [0.0])  # EC set later
+    row["multiplicative_metrics_prod"] = float(np.prod([getattr(s, m)[0] for m in _V2.multipliers]))
+    row["weighted_metrics"] = np.array([float(getattr(s, m)[0]) for m in _WEIGHTED] + [0.0] * len(_V2.optional))
     row["weighted_metrics_array"] = WEIGHTS.copy()
     row[ONE_STAGE_SCORE] = float(s.score[0])
     return row
@@ -169,7 +176,7 @@ def aggregate(score_df: pd.DataFrame, mapping: Mapping) -> Tuple[pd.DataFrame, b
         reason = f"{type(exc).__name__}: {exc}"
     fb = df.drop(columns=["ego_simulated_states", "weighted_metrics", "weighted_metrics_array"], errors="ignore")
     fb = fb.drop(columns=["multiplicative_metrics_prod"], errors="ignore").rename(columns={ONE_STAGE_SCORE: "score"})
-    fb["two_frame_extended_comfort"] = np.nan
+    fb[EC_COLUMN] = np.nan
     fb["weight"] = 1.0
     return stage_table(fb, mapping, valid=False), False, reason
 
@@ -228,7 +235,7 @@ def evaluate_two_stage(
 
 
 #: the summary's columns: NAVSIM v2's metric columns (METRIC_COLUMNS) and EC, with the one-stage table's short names
-_SHORT = {c: SHORT_NAMES_V2[c] for c in METRIC_COLUMNS + ("two_frame_extended_comfort",)}
+_SHORT = {c: SHORT_NAMES_V2[c] for c in METRIC_COLUMNS + (EC_COLUMN,)}
 
 
 def format_two_stage_summary(

@@ -23,14 +23,18 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import pandas as pd
 
+from ..scoring.metric_sets import SCORE_COLUMN
 from ..scoring.metric_sets import V2 as _V2
 from ..scoring.v2.comfort_v2 import two_frame_extended_comfort
 
 Mapping = Dict[Tuple[str, str], List[Tuple[str, str]]]
 SIGMA_SQUARED = 0.1
-EC_INDEX = 4  # WeightedMetricIndex.TWO_FRAME_EXTENDED_COMFORT
+#: the two-frame extended comfort column (NAVSIM v2)
+EC_COLUMN = _V2.optional["ec"]
 #: the eight PDMResults metric columns of NAVSIM v2 (scoring/metric_sets.py, the one home of the names)
-METRIC_COLUMNS = tuple(_V2.navsim_names[m] for m in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc"))
+METRIC_COLUMNS = tuple(_V2.navsim_names[m] for m in _V2.results_order)
+#: NAVSIM's per-token aggregation columns of a score row (the score here comes from the metric columns and EC)
+AGGREGATE_COLUMNS = ("weighted_metrics", "weighted_metrics_array", "multiplicative_metrics_prod")
 SUMMARY_TOKENS = ("extended_pdm_score_stage_one", "extended_pdm_score_stage_two", "extended_pdm_score_combined")
 
 
@@ -65,10 +69,7 @@ def aggregate_pair(df: pd.DataFrame, now: str, prev: str, second_stage: List[Tup
     """``SceneAggregator.aggregate_scores()`` (both stages) on a token-indexed table: rows token,
     two_frame_extended_comfort, weight."""
     ec = two_frame_comfort(df.loc[now], df.loc[prev])
-    updates = [
-        {"token": now, "two_frame_extended_comfort": ec, "weight": 1.0},
-        {"token": prev, "two_frame_extended_comfort": ec, "weight": 1.0},
-    ]
+    updates = [{"token": now, EC_COLUMN: ec, "weight": 1.0}, {"token": prev, EC_COLUMN: ec, "weight": 1.0}]
     weight_map: Dict[str, float] = {}
     for first, col in ((now, 0), (prev, 1)):
         toks = [pair[col] for pair in second_stage]
@@ -80,8 +81,8 @@ def aggregate_pair(df: pd.DataFrame, now: str, prev: str, second_stage: List[Tup
         weight_map.update(dict(zip(toks, w)))  # later duplicates win, as NAVSIM's dict(zip(...))
     for a, b in second_stage:
         ec2 = two_frame_comfort(df.loc[a], df.loc[b])
-        updates.append({"token": a, "two_frame_extended_comfort": ec2, "weight": weight_map[a]})
-        updates.append({"token": b, "two_frame_extended_comfort": ec2, "weight": weight_map[b]})
+        updates.append({"token": a, EC_COLUMN: ec2, "weight": weight_map[a]})
+        updates.append({"token": b, EC_COLUMN: ec2, "weight": weight_map[b]})
     return pd.DataFrame(updates)
 
 
@@ -90,7 +91,7 @@ def create_scene_aggregators(mappings: Mapping, score_df: pd.DataFrame) -> pd.Da
     simulated states column is dropped. A token updated by two pairs makes NAVSIM's ``DataFrame.update``
     fail (duplicate labels); this raises ValueError in that case."""
     df = score_df.copy()
-    df["two_frame_extended_comfort"] = np.nan
+    df[EC_COLUMN] = np.nan
     df["weight"] = np.nan
     df = df.set_index("token")
     parts = [aggregate_pair(df, now, prev, list(second)) for (now, prev), second in mappings.items()]
@@ -98,7 +99,7 @@ def create_scene_aggregators(mappings: Mapping, score_df: pd.DataFrame) -> pd.Da
     if upd["token"].duplicated().any():
         raise ValueError(f"tokens in more than one pair: {sorted(set(upd['token'][upd['token'].duplicated()]))}")
     upd = upd.set_index("token")
-    for col in ("two_frame_extended_comfort", "weight"):
+    for col in (EC_COLUMN, "weight"):
         vals = upd[col].reindex(df.index)
         keep = vals.notna()
         df.loc[keep, col] = vals[keep]
@@ -107,18 +108,15 @@ def create_scene_aggregators(mappings: Mapping, score_df: pd.DataFrame) -> pd.Da
 
 
 def compute_final_scores(df: pd.DataFrame) -> pd.DataFrame:
-    """``run_pdm_score.compute_final_scores`` (two stages): EC into the weighted metrics, no NaN allowed."""
+    """``run_pdm_score.compute_final_scores`` (two stages): every token's EPDMS with its EC (the metric set's score,
+    ``V2.score``, on the metric columns and EC; NAVSIM's arithmetic), no NaN EC allowed; NAVSIM's aggregation
+    columns (:data:`AGGREGATE_COLUMNS`) dropped."""
     out = df.reset_index(drop=True).copy()
-    if out["two_frame_extended_comfort"].isna().any():
-        raise ValueError("Found NaN in 'two_frame_extended_comfort'. Please check aggregator completeness.")
-    wm = np.stack(out["weighted_metrics"].to_numpy()).astype(np.float64)
-    wa = np.stack(out["weighted_metrics_array"].to_numpy()).astype(np.float64)
-    wm[:, EC_INDEX] = out["two_frame_extended_comfort"].to_numpy(np.float64)
-    total = wa.sum(axis=1)
-    if not np.all(total > 0):
-        raise ValueError("Found total_weight == 0 during score computation.")
-    out["score"] = out["multiplicative_metrics_prod"].to_numpy(np.float64) * ((wm * wa).sum(axis=1) / total)
-    return out.drop(columns=["weighted_metrics", "weighted_metrics_array", "multiplicative_metrics_prod"])
+    if out[EC_COLUMN].isna().any():
+        raise ValueError(f"Found NaN in '{EC_COLUMN}'. Please check aggregator completeness.")
+    cols = _V2.field_of_column
+    out[SCORE_COLUMN] = _V2.score({m: out[c].to_numpy(np.float64) for c, m in cols.items() if m != SCORE_COLUMN})
+    return out.drop(columns=list(AGGREGATE_COLUMNS))
 
 
 def _weighted_average(df: pd.DataFrame, cols: List[str]) -> pd.Series:
@@ -153,12 +151,11 @@ def calculate_individual_mapping_scores(df: pd.DataFrame, mappings: Mapping) -> 
 
 def score_columns(df: pd.DataFrame) -> List[str]:
     """``main``'s score columns: PDMResults names (the eight metrics after compute_final_scores), EC, score."""
-    names = set(METRIC_COLUMNS) | {"multiplicative_metrics_prod", "weighted_metrics", "weighted_metrics_array"}
+    names = set(METRIC_COLUMNS) | set(AGGREGATE_COLUMNS)
     return [
         c
         for c in df.columns
-        if (any(n in c for n in names | {"pdm_score"}) or c in ("two_frame_extended_comfort", "score"))
-        and c != "pdm_score"
+        if (any(n in c for n in names | {"pdm_score"}) or c in (EC_COLUMN, "score")) and c != "pdm_score"
     ]
 
 

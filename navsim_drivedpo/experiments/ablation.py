@@ -37,22 +37,19 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..common.atomic import atomic_write_json, atomic_write_text, atomic_write_with
+from ..scoring.metric_sets import SCORE_COLUMN, SCORE_TARGET, TAU
+from ..scoring.metric_sets import V1_1 as _MS
 from .ablation_config import FROM_UNIFIED, VARIANT_NAMES, VARIANTS, AblationConfig
 
 __all__ = ["run_ablation", "evaluate_run", "summarize", "METRICS", "VARIANT_NAMES"]
 
-#: (short name, score-target key, NAVSIM csv column)
-METRICS = (
-    ("NC", "score_nc", "no_at_fault_collisions"),
-    ("DAC", "score_dac", "drivable_area_compliance"),
-    ("EP", "score_ep", "ego_progress"),
-    ("TTC", "score_ttc", "time_to_collision_within_bound"),
-    ("C", "score_c", "comfort"),
-    ("PDMS", "score_pdms", "score"),
+#: (short name, score-target key, NAVSIM csv column) of the PDMS inputs and the PDMS (scoring.metric_sets)
+METRICS = tuple((_MS.short_name(m), f"score_{m}", _MS.navsim_names[m]) for m in _MS.reported) + (
+    (_MS.short_name(SCORE_COLUMN), SCORE_TARGET, SCORE_COLUMN),
 )
 SPLITS = ("train", "val", "test")
 #: a selected anchor with PDMS below this is an "unsafe choice" (Safety DPO's tau): the ``unsafe`` column
-UNSAFE_TAU = 0.3
+UNSAFE_TAU = TAU
 REFERENCES = (("pdm_closed", "PDM-Closed (privileged)"), ("human", "human (privileged)"))
 RESULT = "result.json"
 #: the trainer's held-out DPO diagnostics (training/trainer.py HeldoutPairs), as logged in metrics.jsonl

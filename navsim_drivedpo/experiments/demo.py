@@ -17,6 +17,9 @@ import os
 import time
 from typing import Dict, List, Optional
 
+from ..scoring.metric_sets import SCORE_COLUMN
+from ..scoring.metric_sets import V1_1 as _MS
+
 #: the agent the demo trains: the shipped drivedpo_agent_light.yaml (every other key there is the DriveDPOAgent
 #: default; tests/experiments/test_demo.py checks that the two build the same agent) except the output sampling:
 #: the demo's trajectories are the anchors themselves (40 poses at 0.1 s), so its test-split PDMS is the score of
@@ -28,13 +31,9 @@ LIGHT_AGENT_CONFIG = {
     "config": {"preset": "light", "use_camera": True},
     "trajectory_sampling": None,
 }
-COLUMNS = (
-    ("no_at_fault_collisions", "NC"),
-    ("drivable_area_compliance", "DAC"),
-    ("ego_progress", "EP"),
-    ("time_to_collision_within_bound", "TTC"),
-    ("comfort", "C"),
-    ("score", "PDMS"),
+#: (NAVSIM CSV column, table label) of the demo table: the PDMS inputs and the PDMS (scoring.metric_sets)
+COLUMNS = tuple((_MS.navsim_names[m], _MS.short_name(m)) for m in _MS.reported) + (
+    (SCORE_COLUMN, _MS.short_name(SCORE_COLUMN)),
 )
 
 

@@ -62,15 +62,15 @@ import math
 from dataclasses import dataclass, field
 from typing import Dict, Mapping
 
-from ..scoring.metrics import MULTIPLIERS, PDMS_INPUTS, TOTAL_WEIGHT, WEIGHTED
+from ..scoring.metric_sets import TAU, V1_1
 
 __all__ = ["REJECTION_STRATEGIES", "SUBSCORE_NAMES", "DistillationConfig", "SafetyDPOConfig", "ScoreLearningConfig"]
 
 #: Rejected-anchor strategies of Safety DPO (paper Table 4).
 REJECTION_STRATEGIES = ("imitation", "distance", "vanilla", "mode")
 
-#: Canonical short names of the PDM sub-scores, in PDMS order.
-SUBSCORE_NAMES = PDMS_INPUTS  # scoring.metrics
+#: Canonical short names of the PDM sub-scores, in PDMS order (scoring.metric_sets).
+SUBSCORE_NAMES = V1_1.score_inputs
 
 DEFAULT_PDMS_LOG_FLOOR = math.log(1e-6)
 
@@ -178,7 +178,7 @@ class SafetyDPOConfig:
     num_samples: int = 1024
     with_replacement: bool = False
     rejection: str = "imitation"
-    tau: float = 0.3
+    tau: float = TAU
     beta: float = 0.1
     kl_weight: float = 0.01
     distill_weight: float = 0.1
@@ -205,11 +205,12 @@ class SafetyDPOConfig:
 
 
 def _default_train_weights() -> Dict[str, float]:
-    return {"nc": 1.0, "dac": 1.0, "ep": 1.0, "ttc": 1.0, "c": 1.0}
+    return {k: 1.0 for k in V1_1.score_inputs}
 
 
 def _default_inference_weights() -> Dict[str, float]:
-    return {**{k: 1.0 for k in MULTIPLIERS}, **{k: w / TOTAL_WEIGHT for k, w in WEIGHTED.items()}}  # PDMS weights
+    ms = V1_1  # the PDMS weights
+    return {**{k: 1.0 for k in ms.multipliers}, **{k: ms.weights[k] / ms.total_weight for k in ms.weighted}}
 
 
 @dataclass

@@ -42,6 +42,7 @@ from typing import Dict, Optional, Tuple
 import torch
 import torch.nn.functional as F
 
+from ..scoring.metric_sets import TAU
 from .config import SafetyDPOConfig
 from .distillation import distillation_loss, kl_divergence
 from .targets import ScoresLike, resolve_pdms, trajectory_distance, trajectory_features, unified_log_target
@@ -109,7 +110,7 @@ def select_preference_pairs(
     pdms: torch.Tensor,
     *,
     rejection: str = "imitation",
-    tau: float = 0.3,
+    tau: float = TAU,
     human_distance: Optional[torch.Tensor] = None,
     anchors: Optional[torch.Tensor] = None,
     use_heading: bool = False,

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..scoring.metrics import NAVSIM_NAMES, PDMS_INPUTS, pdms
+from ..scoring.metric_sets import SCORE_COLUMN, SCORE_KEY, V1_1
 from .config import SUBSCORE_NAMES, DistillationConfig
 
 __all__ = [
@@ -46,8 +46,8 @@ __all__ = [
 ScoresLike = Union[torch.Tensor, Mapping[str, torch.Tensor]]
 
 #: Accepted keys for each sub-score (short names and NAVSIM's PDM result column names).
-SUBSCORE_ALIASES: Dict[str, Tuple[str, ...]] = {k: (k, NAVSIM_NAMES[k]) for k in PDMS_INPUTS}
-_PDMS_KEYS = ("pdms", "score", "pdm_score")
+SUBSCORE_ALIASES: Dict[str, Tuple[str, ...]] = {k: (k, V1_1.navsim_names[k]) for k in V1_1.score_inputs}
+_PDMS_KEYS = (SCORE_KEY, SCORE_COLUMN, "pdm_score")
 
 
 def pdms_from_subscores(nc, dac, ep, ttc, c):
@@ -65,7 +65,7 @@ def pdms_from_subscores(nc, dac, ep, ttc, c):
         nc, dac, ep, ttc, c = (torch.as_tensor(v, dtype=dtype, device=ref.device) for v in values)
     else:
         nc, dac, ep, ttc, c = (np.asarray(v, dtype=np.float64) for v in values)
-    return pdms(nc, dac, ep, ttc, c)
+    return V1_1.score({"nc": nc, "dac": dac, "ep": ep, "ttc": ttc, "c": c})
 
 
 def _lookup(scores: Mapping[str, torch.Tensor], aliases: Tuple[str, ...]):

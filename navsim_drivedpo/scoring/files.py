@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Tuple
 
+from .metric_sets import SCORE_COLUMN, V1_1
+
 #: arrays of the score file, one value per candidate (plus a scalar ``seconds``)
-SCORE_FILE_KEYS: Tuple[str, ...] = ("nc", "dac", "ddc", "ep", "ttc", "c", "score", "progress_raw")
+SCORE_FILE_KEYS: Tuple[str, ...] = V1_1.names + (SCORE_COLUMN, "progress_raw")
 
 
 #: the largest candidate file read (8192 anchors x 40 poses x 3 in float64 is 7.9 MB)

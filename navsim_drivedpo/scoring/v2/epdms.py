@@ -50,13 +50,9 @@ LK_AMBIGUOUS = 1e-9  # m: compiled distances this close to the limit are re-deci
 TL_HOLD = 5  # traffic-light status of the 2 Hz frame, held for 5 steps of 0.1 s
 HISTORY_STEP_US = 100000
 
-#: EPDMS weights (WeightedMetricIndex order: EP, TTC, LK, HC, EC), from the one home of the metric sets
-WEIGHTED_V2 = {**_V2.weights, **_V2.optional_weights}
 #: metrics the human-agent filter may reset to 1 (every PDMResults column but the aggregates)
 FILTERED = _V2.names
 PER_PROPOSAL = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "progress_raw")
-#: NAVSIM v2 PDMResults names / CSV columns
-NAVSIM_NAMES_V2 = {**_V2.navsim_names, **_V2.optional, "score": "score"}
 
 
 @dataclass
@@ -515,19 +511,8 @@ def final_scores(
 
 def epdms(metrics: Dict[str, np.ndarray], ec: Optional[np.ndarray]) -> np.ndarray:
     """NAVSIM v2.2 ``compute_final_scores``: the product of the multipliers times the weighted mean of EP, TTC,
-    LK, HC and EC (EC and its weight 0 where EC is NaN / absent), in NAVSIM's array operations."""
-    n = len(metrics["ep"])
-    ec_vals = np.full(n, np.nan) if ec is None else np.asarray(ec, dtype=np.float64)
-    wm = np.stack([metrics["ep"], metrics["ttc"], metrics["lk"], metrics["hc"], np.zeros(n)], axis=1)
-    wa = np.tile(np.array([WEIGHTED_V2[k] for k in ("ep", "ttc", "lk", "hc", "ec")]), (n, 1))
-    mask = np.isnan(ec_vals)
-    wm[mask, 4] = 0.0
-    wa[mask, 4] = 0.0
-    wm[~mask, 4] = ec_vals[~mask]
-    total = wa.sum(axis=1)
-    total[total == 0.0] = np.nan
-    mult = (((metrics["nc"] * metrics["dac"]) * metrics["ddc"]) * metrics["tlc"]).astype(np.float64)
-    return mult * ((wm * wa).sum(axis=1) / total)
+    LK, HC and EC (EC and its weight left out where EC is NaN / absent): the metric set's score (``V2.score``)."""
+    return _V2.score({**metrics, "ec": ec})
 
 
 class EPDMScorer(ChunkedScorer):

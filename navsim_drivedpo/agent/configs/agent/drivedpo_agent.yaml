@@ -39,7 +39,7 @@ safety_dpo:                   # SafetyDPOConfig (its distillation = the block ab
   num_samples: 1024
   with_replacement: false
   rejection: imitation        # imitation | distance | vanilla
-  tau: 0.3
+  # tau: the PDMS threshold of the rejected anchor (PDMS < tau); default scoring.metric_sets.TAU
   beta: 0.1
   kl_weight: 0.01
   distill_weight: 0.1          # auxiliary distillation weight; 1.0 swamps the DPO gradient (docs/training.md, "The Safety DPO defaults")

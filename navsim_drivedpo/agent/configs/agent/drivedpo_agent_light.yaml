@@ -40,7 +40,7 @@ safety_dpo:                   # SafetyDPOConfig (its distillation = the block ab
   num_samples: 1024            # capped at N (all 256 anchors of the default vocabulary)
   with_replacement: false
   rejection: imitation        # imitation | distance | vanilla
-  tau: 0.3
+  # tau: the PDMS threshold of the rejected anchor (PDMS < tau); default scoring.metric_sets.TAU
   beta: 0.1
   kl_weight: 0.01
   distill_weight: 0.1          # at 1.0 the auxiliary swamps the DPO gradient (docs/training.md)
