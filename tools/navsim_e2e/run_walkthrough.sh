@@ -53,7 +53,7 @@ step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
     (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
     rc=$?
     wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*\|split_tokens: [0-9]* tokens[^>]*\|^OK: .*\|^INVALID: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
+    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*\|split_tokens: [0-9]* tokens of [^ ]*\|^OK: .*\|^INVALID: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
     echo "   exit $rc, ${wall} s: $printed"
     echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
     [ "$rc" = 0 ] || FAILED=1
