@@ -54,7 +54,10 @@ def bench_epdms(
     """Run the benchmark, print one line per scene and the summary; return the figures."""
     from ..anchors.vocabulary import interval_of, load_vocabulary
     from ..scoring import score_candidates
+    from ..scoring.allocator import keep_freed_memory
     from ..scoring.v2 import score_candidates_v2
+
+    keep_freed_memory()  # as the cache workers score (opt-in process tuning, scoring/allocator.py)
     from ..simulation.backend import resolve_backend
 
     if vocabulary is None:

@@ -99,7 +99,10 @@ def run_scoring_bench(
     from ..anchors.vocabulary import resolve_vocabulary_path
     from ..scenes.scene_json import load_scene_json
     from ..scoring import score_candidates
+    from ..scoring.allocator import keep_freed_memory
     from ..synthetic.generator import generate_scene
+
+    keep_freed_memory()  # as the cache workers score (opt-in process tuning, scoring/allocator.py)
 
     if navsim and not navsim_timing:
         raise ValueError("--navsim needs --navsim-timing FILE (tools/navsim_parity/navsim_timing.py of a checkout)")

@@ -21,7 +21,6 @@ from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tupl
 
 import numpy as np
 
-from ..scoring.metric_sets import SCORE_KEY
 from .format import (
     HEADER_NAME,
     INDEX_NAME,
@@ -77,17 +76,21 @@ class FunctionScorer:
 
 
 def _function_scorer(fn: Callable, label: str, require_version: bool) -> FunctionScorer:
-    """A plain function's scorer: version and metric set from its module's ``SCORER_VERSION`` / ``METRIC_SET``
-    (the documented contract of ``--scorer MODULE:FUNCTION``; no metric set declared = v1.1)."""
+    """A plain function's scorer: version and metric set from the ``SCORER_VERSION`` / ``METRIC_SET`` the function
+    or else its module declares (the documented contract of ``--scorer MODULE:FUNCTION``; no metric set = v1.1)."""
     from ..scoring.metric_sets import get_metric_set
 
     module = sys.modules.get(getattr(fn, "__module__", "") or "")
-    version = getattr(module, "SCORER_VERSION", None)
+
+    def declared(name: str) -> Any:
+        value = getattr(fn, name, None)
+        return getattr(module, name, None) if value is None else value
+
+    version = declared("SCORER_VERSION")
     if version is None and require_version:
-        raise CacheError(f"{label}: its module defines no SCORER_VERSION; pass scorer_version=")
-    return FunctionScorer(
-        fn, None if version is None else str(version), get_metric_set(getattr(module, "METRIC_SET", None)).name
-    )
+        raise CacheError(f"{label}: neither the function nor its module defines SCORER_VERSION; pass scorer_version=")
+    metric_set = get_metric_set(declared("METRIC_SET")).name
+    return FunctionScorer(fn, None if version is None else str(version), metric_set)
 
 
 def resolve_scorer(spec: Any = None, require_version: bool = True, metric_set: Any = None) -> Any:
@@ -135,18 +138,32 @@ def resolve_scorer(spec: Any = None, require_version: bool = True, metric_set: A
 
 
 def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Optional[np.ndarray]:
-    """The set's score with its optional weighted metrics (v2's EC) where the result has them finite (NAVSIM's
-    score includes EC when the scene has a previous frame): ``ms.score``; None when the result has none finite."""
+    """The set's score with its optional weighted metrics added where the result has them finite (v2's EC,
+    ``optional_weights`` 2: NAVSIM's score includes it when the scene has a previous frame); None when the result
+    has none finite."""
     extra = {}
-    for m in ms.optional:
+    for m in getattr(ms, "optional", {}):
         v = res.get(m) if isinstance(res, dict) else getattr(res, m, None)
         if v is not None:
             v = np.asarray(v, np.float64).reshape(-1)
             if v.shape == (n,) and np.any(np.isfinite(v)):
-                extra[m] = np.where(np.isfinite(v), v, np.nan)
+                extra[m] = v
     if not extra:
         return None
-    return ms.score({**vals, **extra})
+    prod = np.ones(n)
+    for m in ms.multipliers:
+        prod = prod * vals[m]
+    weighted = sum(vals[m] * w for m, w in ms.weights.items())
+    total = np.full(n, ms.total_weight)
+    for m, v in extra.items():
+        ok = np.isfinite(v)
+        w = float(getattr(ms, "optional_weights", {}).get(m, 0.0))
+        weighted = weighted + np.where(ok, v, 0.0) * w
+        total = total + np.where(ok, w, 0.0)
+    return prod * (weighted / total)
+
+
+_FORMULA_LABEL = {"v1.1": "NC*DAC*(5EP+5TTC+2C)/12", "v2": "NC*DAC*TLC*DDC*(5EP+5TTC+2LK+2HC[+2EC])/(14[+2])"}
 
 
 def score_scene(metric: Any, poses: np.ndarray, interval_s: float, scorer: Any, metric_set: Any = None) -> bytes:
@@ -176,9 +193,9 @@ def score_scene(metric: Any, poses: np.ndarray, interval_s: float, scorer: Any, 
         err = np.abs(s - (derived if with_optional is None else with_optional))
         if not np.all(err <= SCORE_CONSISTENCY_TOL):
             i = int(np.nanargmax(np.where(np.isfinite(err), err, np.inf)))
-            label = ms.formula_label
+            label = _FORMULA_LABEL.get(ms.name, ms.formula)
             raise PackError(f"scorer's score {s[i]!r} at anchor {i} disagrees with {label} = {derived[i]!r}")
-        q = packing.unpack(*packing.split(np.frombuffer(row, np.uint8), n))[SCORE_KEY]
+        q = packing.unpack(*packing.split(np.frombuffer(row, np.uint8), n))["pdms"]
         if np.max(np.abs(q - derived), initial=0.0) > PDMS_MAX_ERROR:  # cannot happen: bound is 5.5e-6
             raise PackError("EP quantisation changed the score by more than 1e-3")
     return row
@@ -302,6 +319,9 @@ class _Context:
     def __init__(self, source_spec: Tuple, scorer_spec: Any, poses: np.ndarray, interval_s: float):
         self.load = _Loader(source_spec)
         self.scorer = resolve_scorer(scorer_spec, require_version=False)
+        from ..scoring.allocator import keep_freed_memory
+
+        keep_freed_memory()  # a scoring process of ours: freed chunk arrays stay mapped (opt-in, allocator.py)
         self.poses = poses
         self.interval_s = interval_s
 

@@ -10,8 +10,9 @@ threshold to glibc's maximum (32 MiB: every per-chunk array comes from the heap)
 1 GiB, so freed blocks are reused without new faults. The process keeps its peak heap mapped instead of
 returning it to the system after each chunk; the results are unchanged.
 
-Applied once per process by :func:`..pdm_scorer.score_candidates`; a no-op where glibc's ``mallopt`` is not
-available (macOS, musl) and when ``$DRIVEDPO_MALLOC_TUNE`` is ``0``.
+Opt-in, once per process: the cache builder's scoring processes (``caches.builder``) and the benchmarks call it;
+the scorer itself never does (a NAVSIM training process that imports the scorer keeps its allocator settings).
+A no-op where glibc's ``mallopt`` is not available (macOS, musl) and when ``$DRIVEDPO_MALLOC_TUNE`` is ``0``.
 """
 
 from __future__ import annotations

@@ -17,12 +17,11 @@ from ..scenes.metric_scene import MetricScene
 from ..simulation.backend import resolve_backend
 from ..simulation.pdm_simulator import simulate, simulate_with_boxes
 from ..simulation.trajectory_interpolation import candidates_to_global_states
-from .allocator import keep_freed_memory
 from .collisions import compiled_nc_ttc_contacts, no_at_fault_collisions, time_to_collision
 from .comfort import comfort, comfort_compiled
 from .ego_areas import DIRECT_BELOW, ego_areas
 from .ego_geometry import ego_coords
-from .metric_sets import V1_1
+from .metrics import WEIGHTS, pdms  # noqa: F401  (WEIGHTS re-exported)
 from . import SCORER_VERSION
 from .scene_context import ScoringContext
 from .scorer import MAX_CHUNK, Call, ChunkedScorer, StageTimer, validate_candidates  # noqa: F401
@@ -147,9 +146,8 @@ def normalise_progress(raw: np.ndarray, mult: np.ndarray, raw_ref: float, mult_r
 
 
 def aggregate(nc, dac, ep, ttc, c, ddc) -> np.ndarray:
-    """PDMS in NAVSIM's summation order (the metric set's score, ``metric_sets.V1_1.score``, with the weight-0 DDC
-    term)."""
-    return V1_1.score({"nc": nc, "dac": dac, "ep": ep, "ttc": ttc, "c": c, "ddc": ddc})
+    """PDMS in NAVSIM's summation order (:func:`.metrics.pdms`, with the weight-0 DDC term)."""
+    return pdms(nc, dac, ep, ttc, c, ddc=ddc)
 
 
 class PDMScorer(ChunkedScorer):
@@ -165,9 +163,6 @@ class PDMScorer(ChunkedScorer):
 
     def prepare(self, scene: MetricScene, **options) -> ScoringContext:
         return ScoringContext.build(scene)
-
-    def begin(self, call: Call, ctx: ScoringContext) -> None:
-        keep_freed_memory()  # per-chunk arrays reuse freed pages instead of page-faulting (allocator.py)
 
     def reference(self, call: Call, ctx: ScoringContext) -> Dict[str, np.ndarray]:
         stage_times = call.options.get("stage_times")

@@ -97,7 +97,6 @@ def test_compiled_history_comfort_equals_numpy(name):
     want = history_comfortable(ctx.history, states)
     assert 0 < want.sum() < len(want)
     assert np.array_equal(history_comfortable(ctx.history, states, "numba"), want)
-    assert np.array_equal(history_comfortable(ctx.history, states, "numba_steps"), want)
     assert np.array_equal(want, history_comfort_checks(ctx.history, states).all(axis=-1))
 
 
@@ -134,7 +133,6 @@ def test_compiled_extended_comfort_equals_numpy(gap):
     for p in [prev] + own:
         want = two_frame_extended_comfort(states, p, gap)
         assert np.array_equal(two_frame_extended_comfort(states, p, gap, "numba"), want)
-        assert np.array_equal(two_frame_extended_comfort(states, p, gap, "numba_steps"), want)
         mixed += bool(0 < want.sum() < len(want))
     assert mixed
 

@@ -81,37 +81,6 @@ def _padded_band(n: int, window: int, polyorder: int, deriv: int, delta: float):
     return B, start.astype(np.uint64), np.abs(ft).sum(axis=1), rng
 
 
-def _fast_within(x: np.ndarray, window, polyorder, deriv, delta, lo, hi) -> np.ndarray:
-    """(R,) int8 of kernels_v2.sg_within: 1 / 0 certain pass / fail of lo < R8(SG(x)) < hi, 2 uncertain."""
-    from .kernels_v2 import sg_within
-
-    band = _band_filter(x.shape[1], window, polyorder, deriv, delta)
-    return sg_within(np.ascontiguousarray(x), *band, lo, hi, SG_TOL)
-
-
-def _fast_round8(x: np.ndarray, window, polyorder, deriv, delta):
-    """(R8(SG(x)), uncertain rows) of kernels_v2.sg_round8."""
-    from .kernels_v2 import sg_round8
-
-    return sg_round8(np.ascontiguousarray(x), *_band_filter(x.shape[1], window, polyorder, deriv, delta), SG_TOL)
-
-
-def _fast_jerk_within(acc: np.ndarray, dx: float, lim: float) -> np.ndarray:
-    """:func:`_fast_within` of the jerk R8(SG(R8(SG(acc; 8, 2)); 15, 2, 1, dx)) in (-lim, lim)."""
-    smooth, amb = _fast_round8(acc, 8, 2, 0, 1.0)
-    st = _fast_within(smooth, 15, 2, 1, dx, -lim, lim)
-    st[amb] = 2
-    return st
-
-
-def _fast_feature(x: np.ndarray, exact, window, polyorder, deriv, delta) -> np.ndarray:
-    """R8(SG(x)) rows, the uncertain ones recomputed by ``exact`` (the numpy form) on those rows."""
-    out, amb = _fast_round8(x, window, polyorder, deriv, delta)
-    if amb.any():
-        out[amb] = exact(x[amb])
-    return out
-
-
 def _time_delta(n_time: int) -> float:
     t = np.arange(0, n_time).astype(np.float64) * INTERVAL_S
     return float(np.diff(t).mean())
@@ -196,24 +165,7 @@ def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = 
         lambda r: all_within(np.round(savgol(phase_unwrap(heading[r]), 5, 3, 2, dx), 8), -YAW_ACC, YAW_ACC),
         lambda r: all_within(np.round(savgol(phase_unwrap(heading[r]), 5, 2, 1, dx), 8), -YAW_RATE, YAW_RATE),
     )
-    if backend == "numba_steps":  # the compiled band sums check by check (kept for the tests)
-        fast = (
-            lambda r: _fast_within(cax[r], 8, 2, 0, 1.0, *LON_ACC),
-            lambda r: _fast_within(cay[r], 8, 2, 0, 1.0, -LAT_ACC, LAT_ACC),
-            lambda r: _fast_jerk_within(np.hypot(ax[r], ay[r]), dx, JERK),
-            lambda r: _fast_jerk_within(cax[r], dx, LON_JERK),
-            lambda r: _fast_within(phase_unwrap(heading[r]), 5, 3, 2, dx, -YAW_ACC, YAW_ACC),
-            lambda r: _fast_within(phase_unwrap(heading[r]), 5, 2, 1, dx, -YAW_RATE, YAW_RATE),
-        )
-        for quick, check in zip(fast, steps):
-            if len(alive) == 0:
-                break
-            st = quick(alive)
-            unsure = np.flatnonzero(st == 2)
-            if len(unsure):
-                st[unsure] = check(alive[unsure])
-            alive = alive[st == 1]
-    for check in steps if backend != "numba_steps" else ():
+    for check in steps:
         if len(alive) == 0:
             break
         alive = alive[check(alive)]
@@ -281,8 +233,6 @@ def two_frame_extended_comfort(
     mag = np.hypot(cur[..., 5], cur[..., 6])
     heading = np.ascontiguousarray(cur[..., 2])
     alive = np.arange(len(cur))
-    if backend == "numba_steps":  # the compiled features criterion by criterion (kept for the tests)
-        return _ec_compiled(mag, heading, dx, (p_acc, p_jerk, p_rate, p_yacc))
     # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
     alive = alive[_rms(np.round(savgol(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
     if len(alive):
@@ -295,30 +245,6 @@ def two_frame_extended_comfort(
     if len(alive):
         alive = alive[_rms(_jerk(mag[alive], dx) - p_jerk) <= EC_JERK]
     ok = np.zeros(len(cur), dtype=bool)
-    ok[alive] = True
-    return ok.astype(np.float64)
-
-
-def _ec_compiled(mag: np.ndarray, heading: np.ndarray, dx: float, prev) -> np.ndarray:
-    """:func:`two_frame_extended_comfort`'s four criteria with the features of kernels_v2.sg_round8 (rows whose
-    rounding is uncertain recomputed with the numpy form); the RMS differences are numpy's, on the same values."""
-    p_acc, p_jerk, p_rate, p_yacc = prev
-    alive = np.arange(len(mag))
-    acc = _fast_feature(mag, lambda x: np.round(savgol(x, 8, 2), 8), 8, 2, 0, 1.0)
-    alive = alive[_rms(acc - p_acc) <= EC_ACCELERATION]
-    if len(alive):
-        uh = phase_unwrap(heading[alive])
-        rate = _fast_feature(uh, lambda x: np.round(savgol(x, 5, 2, 1, dx), 8), 5, 2, 1, dx)
-        keep = _rms(rate - p_rate) <= EC_YAW_RATE
-        alive, uh = alive[keep], uh[keep]
-    if len(alive):
-        yacc = _fast_feature(uh, lambda x: np.round(savgol(x, 5, 2, 2, dx), 8), 5, 2, 2, dx)
-        alive = alive[_rms(yacc - p_yacc) <= EC_YAW_ACCEL]
-    if len(alive):
-        # the jerk's inner smoothing R8(SG(mag; 8, 2)) is ``acc`` itself
-        jerk = _fast_feature(acc[alive], lambda x: np.round(savgol(x, 15, 2, 1, dx), 8), 15, 2, 1, dx)
-        alive = alive[_rms(jerk - p_jerk) <= EC_JERK]
-    ok = np.zeros(len(mag), dtype=bool)
     ok[alive] = True
     return ok.astype(np.float64)
 
