@@ -10,9 +10,8 @@ Our format (:func:`save_agent_checkpoint`): ``torch.save`` of a plain dict::
      "loss": "distill" | "dpo" | "score"}
 
 ``vocabulary_sha256`` is THE vocabulary identity, the same value as a PDMS cache header's ``anchors.sha256``
-(:func:`navsim_drivedpo.anchors.vocabulary.vocabulary_hash`).  Checkpoints written before it was the only
-definition recorded the float32 ``"NxTx3:"`` hash (``legacy_vocabulary_sha256``); readers accept either value
-(``anchors.vocabulary.hash_matches``), writers write only the new one.
+(:func:`navsim_drivedpo.anchors.vocabulary.vocabulary_hash`); readers compare it with
+``anchors.vocabulary.hash_matches``.
 
 Only tensors, dicts, lists, tuples, strings, numbers, bools and None: ``torch.load(weights_only=True)``
 reads it.  NAVSIM / Lightning checkpoints (``{"state_dict": {"agent.<name>": tensor}, ...}``) and bare

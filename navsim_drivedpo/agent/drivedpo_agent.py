@@ -78,8 +78,8 @@ class DriveDPOAgent(AbstractAgent):
         taken from the vocabulary.
     vocabulary
         vocabulary_path: anchors ``.npy`` ((N, 40, 3) at 0.1 s or (N, 8, 3) at 0.5 s); None = the shipped
-        default (``anchors/drivedpo_synthetic_256.npy``, or ``$DRIVEDPO_VOCABULARY``); relative paths are
-        tried against the working directory, then the repository root.  vocabulary: an (N, T, 3) array
+        default (the package's ``drivedpo_synthetic_256.npy``, or ``$DRIVEDPO_VOCABULARY``); relative paths are
+        relative to the working directory.  vocabulary: an (N, T, 3) array
         instead.  use_checkpoint_vocabulary: when a loaded checkpoint carries another vocabulary, adopt
         it (True) or refuse the checkpoint (False, default: ``VocabularyMismatchError`` naming both
         vocabulary hashes and files).

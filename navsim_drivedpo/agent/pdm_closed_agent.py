@@ -53,15 +53,13 @@ class PDMClosedAgent:
 
     def compute_trajectory(self, agent_input: Any, metric_scene: Optional[MetricScene] = None) -> Any:
         """The MetricSceneAgent call ``compute_trajectory(agent_input, metric_scene)``: the plan as a
-        ``Trajectory`` (NAVSIM's class when importable; ``agent_input`` is not used).
-
-        The one-argument form ``compute_trajectory(metric_scene)`` is the pre-protocol API and returns the
-        (40, 3) poses, like :meth:`plan_poses` (kept for existing callers; prefer ``plan_poses``).
-        """
-        if metric_scene is None and isinstance(agent_input, MetricScene):
-            return self.plan_poses(agent_input)
-        if metric_scene is None:
-            raise TypeError("PDMClosedAgent.compute_trajectory(agent_input, metric_scene): the MetricScene is required")
+        ``Trajectory`` (NAVSIM's class when importable; ``agent_input`` is not used). The poses as an array:
+        :meth:`plan_poses`."""
+        if not isinstance(metric_scene, MetricScene):
+            raise TypeError(
+                "PDMClosedAgent.compute_trajectory(agent_input, metric_scene): the MetricScene is required, got "
+                f"{type(metric_scene).__name__} (the poses of a MetricScene alone: plan_poses(metric_scene))"
+            )
         return self.compute_navsim_trajectory(metric_scene)
 
     def compute_navsim_trajectory(self, scene: MetricScene):

@@ -4,7 +4,7 @@ Public API::
 
     load_vocabulary(path) -> (N, T, 3) float64     validate_vocabulary, save_vocabulary, VocabularyError
     interval_of(vocab) -> 0.1 | 0.5                 sampling_of(vocab) -> TrajectorySampling
-    to_2hz(vocab) -> (N, 8, 3)                      vocabulary_sha256(vocab), file_sha256(path)
+    to_2hz(vocab) -> (N, 8, 3)                      vocabulary_hash(vocab), file_sha256(path)
     default_vocabulary_path(), resolve_vocabulary_path(path_or_None)
     kmeans(X, k, seed=...) -> KMeansResult          kmeans_plusplus, assign
     build_vocabulary(trajs, n, seed=...), write_vocabulary(out, build, provenance)
@@ -40,7 +40,7 @@ from .vocabulary import (
     shipped_vocabulary_path,
     to_2hz,
     validate_vocabulary,
-    vocabulary_sha256,
+    vocabulary_hash,
 )
 
 __all__ = [
@@ -72,7 +72,7 @@ __all__ = [
     "trajectories_from_scenes",
     "unwrap_headings",
     "validate_vocabulary",
-    "vocabulary_sha256",
+    "vocabulary_hash",
     "wrap_angle",
     "write_vocabulary",
 ]

@@ -8,7 +8,7 @@ behaviour and the order does not depend on the seeding order.
 
 ``write_vocabulary`` writes ``NAME.npy`` (float32, atomically) and the sidecar ``NAME.json``:
 format, command, seed, data (source kind, path, counts), n, sampling, k-means statistics, the file
-``sha256`` and the ``array_sha256`` (:func:`~.vocabulary.vocabulary_sha256`).
+``sha256`` and the ``array_sha256`` (:func:`~.vocabulary.vocabulary_hash`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from ..common.atomic import atomic_write_text
 from .kmeans import KMeansResult, kmeans
-from .vocabulary import SAMPLINGS, save_vocabulary, validate_vocabulary, vocabulary_sha256
+from .vocabulary import SAMPLINGS, save_vocabulary, validate_vocabulary, vocabulary_hash
 
 __all__ = ["VocabularyBuild", "build_vocabulary", "write_vocabulary", "sidecar_path"]
 
@@ -113,7 +113,7 @@ def write_vocabulary(out: str, build: VocabularyBuild, provenance: Dict[str, Any
             "reseeded_empty_clusters": int(res.n_reseeded),
         },
         "sha256": sha,
-        "array_sha256": vocabulary_sha256(vocab32),
+        "array_sha256": vocabulary_hash(vocab32),
     }
     atomic_write_text(sidecar_path(out), json.dumps(meta, indent=1, sort_keys=False) + "\n")
     return meta

@@ -18,10 +18,8 @@ is the PDMS cache header's ``anchors.sha256`` (``caches.format.vocab_hash`` is t
 consumer compares with :func:`check_vocabulary_hash`, which raises
 :class:`~navsim_drivedpo.common.errors.VocabularyMismatchError` naming both hashes and both sources.
 
-Compatibility: checkpoints and sidecars written before this definition recorded
-:func:`legacy_vocabulary_sha256` (``"NxTx3:"`` + float32 bytes).  :func:`hash_matches` accepts either value when
-*reading* (the two definitions hash different byte strings, so one cannot be mistaken for the other); only
-:func:`vocabulary_hash` is *written*.  :func:`file_sha256` hashes a file's bytes (the sidecar records both).
+:func:`hash_matches` compares a recorded hash with a vocabulary.  :func:`file_sha256` hashes a file's bytes (the
+sidecar records both).
 """
 
 from __future__ import annotations
@@ -45,8 +43,6 @@ __all__ = [
     "sampling_of",
     "to_2hz",
     "vocabulary_hash",
-    "vocabulary_sha256",
-    "legacy_vocabulary_sha256",
     "hash_matches",
     "check_vocabulary_hash",
     "VOCABULARY_HASH_DEFINITION",
@@ -194,26 +190,10 @@ def vocabulary_hash(poses, interval_s: Optional[float] = None) -> str:
     return h.hexdigest()
 
 
-def vocabulary_sha256(vocab) -> str:
-    """Alias of :func:`vocabulary_hash` (the name the agent and the sidecar used)."""
-    return vocabulary_hash(vocab)
-
-
-def legacy_vocabulary_sha256(vocab) -> str:
-    """The agent / sidecar hash written before :func:`vocabulary_hash` was the only one: ``"<N>x<T>x3:"`` + the
-    float32 C-order bytes.  Only READ (by :func:`hash_matches`), never written."""
-    arr = np.ascontiguousarray(np.asarray(vocab, dtype=np.float32))
-    h = hashlib.sha256(("x".join(str(s) for s in arr.shape) + ":").encode())
-    h.update(arr.tobytes())
-    return h.hexdigest()
-
-
 def hash_matches(recorded: Optional[str], vocab) -> bool:
-    """Whether a recorded hash names ``vocab``: :func:`vocabulary_hash`, or (old checkpoints / sidecars)
-    :func:`legacy_vocabulary_sha256`."""
-    if not recorded:
-        return False
-    return recorded == vocabulary_hash(vocab) or recorded == legacy_vocabulary_sha256(vocab)
+    """Whether a recorded hash (a checkpoint's ``vocabulary_sha256``, a sidecar's ``array_sha256``) names ``vocab``:
+    equal to its :func:`vocabulary_hash`."""
+    return bool(recorded) and recorded == vocabulary_hash(vocab)
 
 
 def check_vocabulary_hash(
@@ -249,10 +229,8 @@ def default_vocabulary_path() -> str:
 
 
 def resolve_vocabulary_path(path: Optional[Union[str, os.PathLike]]) -> str:
-    """``None`` -> :func:`default_vocabulary_path`; absolute paths as given; a relative path is tried
-    against the working directory, then, when its file name is a vocabulary shipped as package data
-    (``anchors/drivedpo_synthetic_256.npy``, the path older configs spell), that shipped file. Anything else
-    is returned as given (the loader then names it)."""
+    """``None`` -> :func:`default_vocabulary_path`; any other path as given, ``~`` expanded (relative to the working
+    directory; the loader names a missing file)."""
     if path is None or str(path) == "":
         p = default_vocabulary_path()
         if not os.path.isfile(p):
@@ -261,8 +239,4 @@ def resolve_vocabulary_path(path: Optional[Union[str, os.PathLike]]) -> str:
                 "or build one with 'drivedpo anchors build')"
             )
         return p
-    p = os.path.expanduser(os.fspath(path))
-    if os.path.isabs(p) or os.path.isfile(p):
-        return p
-    alt = shipped_vocabulary_path(os.path.basename(p))
-    return alt if os.path.isfile(alt) else p
+    return os.path.expanduser(os.fspath(path))

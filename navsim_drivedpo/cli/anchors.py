@@ -112,7 +112,7 @@ def _cmd_build(a) -> int:
 
 
 def _cmd_info(a) -> int:
-    from ..anchors.vocabulary import file_sha256, interval_of, load_vocabulary, vocabulary_sha256
+    from ..anchors.vocabulary import file_sha256, interval_of, load_vocabulary, vocabulary_hash
 
     v = load_vocabulary(a.path)
     dt = interval_of(v)
@@ -122,7 +122,7 @@ def _cmd_info(a) -> int:
     print(f"  final y [m]   min {end[:, 1].min():8.2f}  max {end[:, 1].max():8.2f}")
     print(f"  heading [rad] min {v[..., 2].min():8.3f}  max {v[..., 2].max():8.3f}")
     print(f"  sha256 (file)  {file_sha256(a.path)}")
-    print(f"  sha256 (array) {vocabulary_sha256(v)}")
+    print(f"  sha256 (array) {vocabulary_hash(v)}")
     return OK
 
 

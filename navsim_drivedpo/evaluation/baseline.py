@@ -29,7 +29,7 @@ def pdm_closed_scores(scenes_dir: str, split: str = "test", progress: bool = Fal
     results = []
     for i, f in enumerate(files):
         scene = load_scene(f, with_sensors=False).metric
-        res = score_candidates(scene, agent.compute_trajectory(scene)[None], INTERVAL_S)
+        res = score_candidates(scene, agent.plan_poses(scene)[None], INTERVAL_S)
         tokens.append(scene.token)
         results.append(res)
         if progress:

@@ -58,7 +58,8 @@ def test_pdm_closed_is_a_metric_scene_agent(records):
     traj = agent.compute_trajectory(None, metric)
     assert traj.poses.shape == (40, 3) and traj.trajectory_sampling.interval_length == pytest.approx(0.1)
     np.testing.assert_array_equal(traj.poses, agent.plan_poses(metric))
-    np.testing.assert_array_equal(agent.compute_trajectory(metric), traj.poses)  # the one-argument form: poses
+    with pytest.raises(TypeError, match="MetricScene is required"):  # one return type: no one-argument form
+        agent.compute_trajectory(metric)
 
 
 def test_policy_outputs_is_compute_trajectory(light_agent, records):

@@ -13,10 +13,8 @@ from navsim_drivedpo.anchors.vocabulary import (
     VOCABULARY_HASH_DEFINITION,
     VocabularyError,
     hash_matches,
-    legacy_vocabulary_sha256,
     load_vocabulary,
     vocabulary_hash,
-    vocabulary_sha256,
 )
 from navsim_drivedpo.caches import PDMSCache, build_cache
 from navsim_drivedpo.caches.format import CacheError, check_anchor_array, check_cache_vocabulary, vocab_hash
@@ -43,13 +41,12 @@ def test_one_definition_for_cache_agent_and_sidecar(light_agent, vocab_path):
     v = load_vocabulary(vocab_path)
     assert vocab_hash is vocabulary_hash  # caches.format's name is the same function
     h = vocabulary_hash(v)
-    assert vocabulary_sha256(v) == h == check_anchor_array(v).sha256 == vocabulary_hash(v.astype(np.float32))
+    assert h == check_anchor_array(v).sha256 == vocabulary_hash(v.astype(np.float32))
     assert light_agent().vocabulary_sha256 == h
     assert vocabulary_hash(v, interval_s=0.1) == h
     with pytest.raises(VocabularyError, match="interval_s"):
         vocabulary_hash(v, interval_s=0.5)
-    # the legacy agent hash is another value, accepted only when reading
-    assert legacy_vocabulary_sha256(v) != h and hash_matches(legacy_vocabulary_sha256(v), v) and hash_matches(h, v)
+    assert hash_matches(h, v) and not hash_matches(_float32_shape_hash(v), v)  # one definition, no other accepted
     assert not hash_matches(vocabulary_hash(v[::-1]), v) and not hash_matches(None, v)
 
 
@@ -155,24 +152,34 @@ def test_checkpoint_of_another_vocabulary_is_refused_by_load_and_evaluate(
         )
 
 
-def test_old_hash_checkpoints_still_load(light_agent, vocab_path, tmp_path):
+def _float32_shape_hash(vocab) -> str:
+    """Another definition of a vocabulary hash (shape + float32 bytes): not the identity, never accepted."""
+    import hashlib
+
+    arr = np.ascontiguousarray(np.asarray(vocab, dtype=np.float32))
+    return hashlib.sha256(("x".join(map(str, arr.shape)) + ":").encode() + arr.tobytes()).hexdigest()
+
+
+def test_checkpoint_vocabulary_is_its_buffer_or_its_recorded_hash(light_agent, vocab_path, tmp_path):
     src = light_agent()
     p = str(tmp_path / "src.pt")
     src.save_checkpoint(p)
     obj = torch.load(p, weights_only=True)
-    legacy = legacy_vocabulary_sha256(src.vocabulary)
-    # written before vocabulary_hash: the float32 hash in the metadata, with and without the vocabulary buffer
-    old = dict(obj, vocabulary_sha256=legacy)
-    old.pop("vocabulary_hash_definition")
-    torch.save(old, str(tmp_path / "old.pt"))
-    light_agent(checkpoint_path=str(tmp_path / "old.pt")).initialize()
+    # the vocabulary buffer decides when present (the recorded hash is not consulted)
+    other = dict(obj, vocabulary_sha256=_float32_shape_hash(src.vocabulary))
+    torch.save(other, str(tmp_path / "other.pt"))
+    light_agent(checkpoint_path=str(tmp_path / "other.pt")).initialize()
     key = "policy.anchor_tokenizer.vocabulary"
     assert key in obj["state_dict"]
     bare = dict(
-        old, state_dict={k: v for k, v in obj["state_dict"].items() if not k.endswith("anchor_tokenizer.vocabulary")}
+        obj, state_dict={k: v for k, v in obj["state_dict"].items() if not k.endswith("anchor_tokenizer.vocabulary")}
     )
     torch.save(bare, str(tmp_path / "bare.pt"))
     light_agent(checkpoint_path=str(tmp_path / "bare.pt")).initialize()
+    # without the buffer, the recorded hash must be vocabulary_hash: another definition of the same array is refused
+    torch.save(dict(bare, vocabulary_sha256=_float32_shape_hash(src.vocabulary)), str(tmp_path / "f32.pt"))
+    with pytest.raises(VocabularyMismatchError, match="recorded vocabulary_sha256"):
+        light_agent(checkpoint_path=str(tmp_path / "f32.pt")).initialize()
     # ... but a recorded hash of another vocabulary is refused even without the buffer
     wrong = dict(bare, vocabulary_sha256=vocabulary_hash(src.vocabulary[::-1]))
     torch.save(wrong, str(tmp_path / "wrong.pt"))

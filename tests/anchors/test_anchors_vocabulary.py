@@ -18,7 +18,7 @@ from navsim_drivedpo.anchors import (
     to_2hz,
 )
 from navsim_drivedpo.anchors.build import sidecar_path
-from navsim_drivedpo.anchors.vocabulary import hash_matches
+from navsim_drivedpo.anchors.vocabulary import hash_matches, vocabulary_hash
 
 
 def _arcs(n, t, dt):
@@ -97,16 +97,15 @@ def test_shipped_default_vocabulary():
     p = default_vocabulary_path()
     assert os.path.basename(p) == "drivedpo_synthetic_256.npy"
     assert resolve_vocabulary_path(None) == p
-    # the path older configs spell (the top-level anchors/ folder) finds the shipped package-data file
-    assert resolve_vocabulary_path("anchors/drivedpo_synthetic_256.npy") == p
+    # a relative path is the working directory's (no fallback onto the package data)
+    assert resolve_vocabulary_path("anchors/drivedpo_synthetic_256.npy") == "anchors/drivedpo_synthetic_256.npy"
     assert os.path.dirname(p).endswith(os.path.join("navsim_drivedpo", "anchors", "data"))
     v = load_vocabulary(p)
     assert v.shape == (256, 40, 3) and interval_of(v) == 0.1
     assert os.path.getsize(p) < 1 << 20
     meta = json.load(open(sidecar_path(p)))
     assert meta["sha256"] == file_sha256(p)
-    # the shipped sidecar predates vocabulary_hash (legacy float32 hash): readers accept either definition
-    assert hash_matches(meta["array_sha256"], v)
+    assert hash_matches(meta["array_sha256"], v) and meta["array_sha256"] == vocabulary_hash(v)
     assert meta["seed"] == 0 and meta["n"] == 256 and meta["data"]["suite"]["seed"] == 12345
     assert meta["command"].startswith("drivedpo anchors build --scenes")
     assert np.abs(v[:, 0, :2]).max() < 3.0  # first pose 0.1 s after the rear axle

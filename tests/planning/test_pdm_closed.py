@@ -108,8 +108,12 @@ def test_with_reference_and_agent():
     assert new.reference_origin == "pdm_closed" and new.reference.shape == (51, 8)
     assert scene.reference_origin != "pdm_closed"  # input untouched
     np.testing.assert_array_equal(new.reference, plan_pdm_closed(scene))
-    poses = PDMClosedAgent().compute_trajectory(scene)
+    agent = PDMClosedAgent()
+    poses = agent.plan_poses(scene)
     assert poses.shape == (40, 3)
+    np.testing.assert_array_equal(agent.compute_trajectory(None, scene).poses, poses)
+    with pytest.raises(TypeError, match="MetricScene is required"):
+        agent.compute_trajectory(scene)  # one type per call: a Trajectory of (agent_input, metric_scene)
     np.testing.assert_allclose(poses, to_ego_frame(new.reference, scene.ego.rear_axle), atol=0)
     assert 3.0 < poses[-1, 0] < 60.0 and abs(poses[-1, 1]) < 1.5
     res = score_candidates(new, poses[None], 0.1)
