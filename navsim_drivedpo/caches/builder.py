@@ -21,6 +21,7 @@ from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tupl
 
 import numpy as np
 
+from ..scoring.metric_sets import SCORE_KEY
 from .format import (
     HEADER_NAME,
     INDEX_NAME,
@@ -138,32 +139,18 @@ def resolve_scorer(spec: Any = None, require_version: bool = True, metric_set: A
 
 
 def _with_optional(ms: Any, vals: Dict[str, np.ndarray], res: Any, n: int) -> Optional[np.ndarray]:
-    """The set's score with its optional weighted metrics added where the result has them finite (v2's EC,
-    ``optional_weights`` 2: NAVSIM's score includes it when the scene has a previous frame); None when the result
-    has none finite."""
+    """The set's score with its optional weighted metrics (v2's EC) where the result has them finite (NAVSIM's
+    score includes EC when the scene has a previous frame): ``ms.score``; None when the result has none finite."""
     extra = {}
-    for m in getattr(ms, "optional", {}):
+    for m in ms.optional:
         v = res.get(m) if isinstance(res, dict) else getattr(res, m, None)
         if v is not None:
             v = np.asarray(v, np.float64).reshape(-1)
             if v.shape == (n,) and np.any(np.isfinite(v)):
-                extra[m] = v
+                extra[m] = np.where(np.isfinite(v), v, np.nan)
     if not extra:
         return None
-    prod = np.ones(n)
-    for m in ms.multipliers:
-        prod = prod * vals[m]
-    weighted = sum(vals[m] * w for m, w in ms.weights.items())
-    total = np.full(n, ms.total_weight)
-    for m, v in extra.items():
-        ok = np.isfinite(v)
-        w = float(getattr(ms, "optional_weights", {}).get(m, 0.0))
-        weighted = weighted + np.where(ok, v, 0.0) * w
-        total = total + np.where(ok, w, 0.0)
-    return prod * (weighted / total)
-
-
-_FORMULA_LABEL = {"v1.1": "NC*DAC*(5EP+5TTC+2C)/12", "v2": "NC*DAC*TLC*DDC*(5EP+5TTC+2LK+2HC[+2EC])/(14[+2])"}
+    return ms.score({**vals, **extra})
 
 
 def score_scene(metric: Any, poses: np.ndarray, interval_s: float, scorer: Any, metric_set: Any = None) -> bytes:
@@ -193,9 +180,9 @@ def score_scene(metric: Any, poses: np.ndarray, interval_s: float, scorer: Any, 
         err = np.abs(s - (derived if with_optional is None else with_optional))
         if not np.all(err <= SCORE_CONSISTENCY_TOL):
             i = int(np.nanargmax(np.where(np.isfinite(err), err, np.inf)))
-            label = _FORMULA_LABEL.get(ms.name, ms.formula)
+            label = ms.formula_label
             raise PackError(f"scorer's score {s[i]!r} at anchor {i} disagrees with {label} = {derived[i]!r}")
-        q = packing.unpack(*packing.split(np.frombuffer(row, np.uint8), n))["pdms"]
+        q = packing.unpack(*packing.split(np.frombuffer(row, np.uint8), n))[SCORE_KEY]
         if np.max(np.abs(q - derived), initial=0.0) > PDMS_MAX_ERROR:  # cannot happen: bound is 5.5e-6
             raise PackError("EP quantisation changed the score by more than 1e-3")
     return row

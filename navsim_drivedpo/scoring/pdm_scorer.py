@@ -21,7 +21,7 @@ from .collisions import compiled_nc_ttc_contacts, no_at_fault_collisions, time_t
 from .comfort import comfort, comfort_compiled
 from .ego_areas import DIRECT_BELOW, ego_areas
 from .ego_geometry import ego_coords
-from .metrics import WEIGHTS, pdms  # noqa: F401  (WEIGHTS re-exported)
+from .metric_sets import V1_1
 from . import SCORER_VERSION
 from .scene_context import ScoringContext
 from .scorer import MAX_CHUNK, Call, ChunkedScorer, StageTimer, validate_candidates  # noqa: F401
@@ -146,8 +146,9 @@ def normalise_progress(raw: np.ndarray, mult: np.ndarray, raw_ref: float, mult_r
 
 
 def aggregate(nc, dac, ep, ttc, c, ddc) -> np.ndarray:
-    """PDMS in NAVSIM's summation order (:func:`.metrics.pdms`, with the weight-0 DDC term)."""
-    return pdms(nc, dac, ep, ttc, c, ddc=ddc)
+    """PDMS in NAVSIM's summation order (the metric set's score, ``metric_sets.V1_1.score``, with the weight-0 DDC
+    term)."""
+    return V1_1.score({"nc": nc, "dac": dac, "ep": ep, "ttc": ttc, "c": c, "ddc": ddc})
 
 
 class PDMScorer(ChunkedScorer):
