@@ -60,6 +60,7 @@ bench: $(STAMP)
 	$(VENV)/bin/drivedpo bench score --scenes-json $(BENCH_SCENES_JSON) $(BENCH_VOCAB_ARG)
 	$(VENV)/bin/drivedpo bench epdms --scenes-json tests/fixtures/navsim_v2/scenes --repeat 1 $(BENCH_VOCAB_ARG)
 	$(VENV)/bin/drivedpo bench cache $(BENCH_VOCAB_ARG)
+	$(VENV)/bin/drivedpo bench api --scenes-json $(BENCH_SCENES_JSON) $(BENCH_VOCAB_ARG)
 	$(VENV)/bin/drivedpo bench agent
 
 clean:

@@ -1,4 +1,4 @@
-"""``drivedpo bench score|epdms|cache|agent``: benchmarks (``make bench``); every input is an argument.
+"""``drivedpo bench score|epdms|cache|api|agent``: benchmarks (``make bench``); every input is an argument.
 
 ``drivedpo bench ...`` runs on one core: :func:`navsim_drivedpo.cli.main.main` sets the BLAS thread variables
 before numpy loads.
@@ -39,6 +39,34 @@ def _cmd_cache(a) -> int:
     from ..bench.caches import bench_cache
 
     bench_cache(a.vocabulary, scenes=a.scenes)
+    return OK
+
+
+def _cmd_api(a) -> int:
+    import glob
+    import os
+
+    import numpy as np
+
+    from ..anchors.vocabulary import resolve_vocabulary_path
+    from ..bench.scorer_api import run_scorer_api_bench
+
+    files = sorted(glob.glob(os.path.join(a.scenes_json, "*.json"))) if a.scenes_json else []
+    if not files:
+        raise FileNotFoundError(f"--scenes-json: no *.json scene in {a.scenes_json!r}")
+    anchors = np.load(resolve_vocabulary_path(a.vocabulary), allow_pickle=False).astype(np.float64)
+    run_scorer_api_bench(
+        files[: a.scenes],
+        anchors,
+        interval=0.1 if anchors.shape[1] == 40 else 0.5,
+        repeat=a.repeat,
+        cold=not a.no_cold,
+        navsim=a.navsim,
+        nuplan=a.nuplan,
+        navsim_python=a.navsim_python,
+        navsim_timing=a.navsim_timing,
+        navsim_sample=a.navsim_sample,
+    )
     return OK
 
 
@@ -90,6 +118,20 @@ def register(sub) -> None:
     c.add_argument("--vocabulary", "--anchors", dest="vocabulary", default=None, metavar="FILE", help=_VOCAB_HELP)
     c.add_argument("--scenes", type=int, default=12, help="synthetic scenes (default 12)")
     c.set_defaults(func=_cmd_cache)
+    p = b.add_parser(
+        "api", help="library scorer latency: context, 64 / 1,024 / 8,192 candidates, cold start (one core)"
+    )
+    p.add_argument("--vocabulary", "--anchors", dest="vocabulary", default=None, metavar="FILE", help=_VOCAB_HELP)
+    p.add_argument("--scenes-json", required=True, metavar="DIR", help="folder of pdm-scene/1 JSON scenes")
+    p.add_argument("--scenes", type=int, default=3, help="scenes timed (the first N files, sorted; default 3)")
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--no-cold", action="store_true", help="skip the fresh-process cold-start measurement")
+    p.add_argument("--navsim", default=None, help="NAVSIM v1.1 checkout (folder containing navsim/) for the ratio")
+    p.add_argument("--nuplan", default=None, help="nuplan-devkit checkout (folder containing nuplan/)")
+    p.add_argument("--navsim-python", default=None, help="python of an environment where NAVSIM's deps are installed")
+    p.add_argument("--navsim-timing", default=None, metavar="FILE", help="tools/navsim_parity/navsim_timing.py")
+    p.add_argument("--navsim-sample", type=int, default=20, help="candidates timed one by one in NAVSIM")
+    p.set_defaults(func=_cmd_api)
     g = b.add_parser("agent", help="light-config training step, compute_trajectory, parameter counts")
     g.add_argument(
         "--vocabulary", default=None, metavar="FILE", help="vocabulary .npy (default: the package's default)"

@@ -6,14 +6,16 @@ from .exit_codes import OK
 
 
 def set_torch_threads(n) -> None:
-    """``torch.set_num_threads(n)`` when ``n`` is given (``--threads``); shared with ``drivedpo ablate``. ``n`` < 1
-    (``--threads -4``, which torch refuses with a traceback) or above 4096 is a ``ValueError`` (one line, exit 2)."""
+    """torch's and the BLAS thread pools sized to ``n`` (``--threads``), else to the cores this process may run on
+    (``common.threads.use_cores``); shared with ``drivedpo ablate``. ``n`` < 1 (``--threads -4``, which torch
+    refuses with a traceback) or above 4096 is a ``ValueError`` (one line, exit 2)."""
     if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 4096):
         raise ValueError(f"--threads: must be an int in [1, 4096], got {n!r}")
-    if n:
-        import torch
+    import torch  # noqa: F401  (imported first, so that use_cores sizes its pool)
 
-        torch.set_num_threads(int(n))
+    from ..common.threads import use_cores
+
+    use_cores(int(n) if n else None)
 
 
 def _cmd_train(a) -> int:

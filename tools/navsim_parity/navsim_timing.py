@@ -12,7 +12,8 @@
    ``PDMScorer.score_proposals`` over all N + 1 proposals. ``batched_s`` is the total of the three stages.
    (These batched scores are not NAVSIM's per-submission scores: EP is normalised over the whole batch.)
 
-Prints one JSON line: {"per_candidate_s", "per_candidate_total_s", "batched_s", "batched_convert_s",
+Prints one JSON line: {"per_candidate_s", "per_candidate_cpu_s" (CPU seconds: steady under load),
+"per_candidate_total_s", "batched_s", "batched_convert_s",
 "batched_simulate_s", "batched_score_s", "n", "sample", ...}.
 """
 
@@ -61,10 +62,11 @@ def main() -> None:
 
     idx = np.unique(np.linspace(0, n - 1, min(args.sample, n)).round().astype(int))
     pdm_score(mc, Trajectory(cands[idx[0]], sampling), simulator.proposal_sampling, simulator, scorer)  # warm-up
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for i in idx:
         pdm_score(mc, Trajectory(cands[i], sampling), simulator.proposal_sampling, simulator, scorer)
     per = (time.perf_counter() - t) / len(idx)
+    per_cpu = (time.process_time() - c) / len(idx)
 
     out = {
         "scene": os.path.basename(args.scene),
@@ -72,6 +74,7 @@ def main() -> None:
         "interval": interval,
         "sample": int(len(idx)),
         "per_candidate_s": per,
+        "per_candidate_cpu_s": per_cpu,
         "per_candidate_total_s": per * n,
         "metric_cache_build_s": build_s,
         "python": platform.python_version(),
