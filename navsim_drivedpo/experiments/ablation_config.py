@@ -320,7 +320,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     # Safety DPO after converged distillation (docs/ablation.md, "dpo-converged"), sized for 2 shared CPU cores:
     # half the proving-ground suite (1,008 train scenes), the light LiDAR-only model (half the C&L model's cost per
     # sample), N = 512 anchors from 6,144 pool humans (the paper's ~12 per anchor), K = N / 8 = 64; a start chosen
-    # on val by the plateau rule (8 epochs, then cycles of 2, start capped at 14 epochs); the DPO stage = one cycle
+    # on val by the plateau rule (8 epochs, then cycles of 2, start capped at 10 epochs); the DPO stage = one cycle
     # (2 epochs); 3 seeds; a replication test split (the 108 test scenes of a 720-scene suite of seed 1)
     "dpo-converged": dict(
         name="dpo-converged",
@@ -331,7 +331,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
         agent_overrides={"config": {"preset": "light", "use_camera": False}},
         distill_epochs=8,
         dpo_epochs=2,
-        max_start_epochs=14,
+        max_start_epochs=10,
         seeds=3,
         variants=list(CONVERGED_VARIANTS),
         references=False,

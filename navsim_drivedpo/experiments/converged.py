@@ -44,6 +44,8 @@ REPLICATION = "replication"
 #: the order the DPO variants run in once the start is known: the paper's rule and ours first, so that a protocol
 #: stopped early (a budget) has the main comparisons for every seed
 DPO_PRIORITY = ("dpo_imitation", "dpo_mode", "dpo_distance", "dpo_vanilla")
+#: how many steps of the start chain a seed may run ahead of the slowest seed (keeps every worker busy)
+SPECULATE = 2
 #: splits a converged run is scored on (replication only when configured)
 EVAL_SPLITS = ("train", "val", "test", REPLICATION)
 
@@ -166,8 +168,9 @@ class _Plan:
             done = [c for c in range(self.max_step + 1) if (_step_name(c), s) in results]
             nxt[s] = (max(done) + 1) if done else 0
         lag = min(nxt.values())
-        # the seeds that are behind first (the decision needs every seed); a seed may run one cycle ahead
-        jobs = [("step", n, s, "control") for s, n in nxt.items() if n <= min(self.max_step, lag + 1)]
+        # the seeds that are behind first (the decision needs every seed); a seed may run up to SPECULATE steps
+        # ahead of the slowest one (its next cycle is needed unless the rule fires on the steps still running)
+        jobs = [("step", n, s, "control") for s, n in nxt.items() if n <= min(self.max_step, lag + SPECULATE)]
         return sorted(jobs, key=lambda j: j[1])
 
 
@@ -430,7 +433,7 @@ def converged_markdown(cfg: AblationConfig, s: Dict) -> str:
         (
             "start rule",
             f"unified ({cfg.distill_epochs} epochs), then cycles of {cfg.dpo_epochs} distillation epochs; "
-            f"start = first step whose next cycle moves mean val PDMS by < {cfg.plateau_tol:g}; cap "
+            f"start = first step whose next cycle raises mean val PDMS by < {cfg.plateau_tol:g}; cap "
             f"{cfg.max_start_epochs} epochs",
         ),
         (
