@@ -1,8 +1,11 @@
 """bench_agent() runs and reports every figure (tiny settings; `make bench` uses the defaults)."""
 
+import pytest
+
 from navsim_drivedpo.bench.agent import bench_agent
 
 
+@pytest.mark.slow
 def test_bench_agent_smoke(capsys):
     out = bench_agent(batch=2, reps=1, scenes=1, threads=1)
     for key in (

@@ -16,6 +16,7 @@ from navsim_drivedpo.agent import (
 from navsim_drivedpo.common.dataclasses import AgentInput, Camera, Cameras, CAMERA_NAMES
 
 
+@pytest.mark.slow
 def test_lidar_feature_matches_transfuser_histogram(records):
     ai = records[0].scene.get_agent_input()
     pc = ai.lidars[-1].lidar_pc

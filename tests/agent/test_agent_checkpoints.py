@@ -35,6 +35,7 @@ def _trained(light_agent, records, **kw):
     return agent
 
 
+@pytest.mark.slow
 def test_own_format_round_trip(light_agent, records, tmp_path):
     src = _trained(light_agent, records)
     src.eval()
@@ -58,6 +59,7 @@ def test_own_format_round_trip(light_agent, records, tmp_path):
     np.testing.assert_array_equal(again.vocabulary.astype(np.float32), src.vocabulary.astype(np.float32))
 
 
+@pytest.mark.slow
 def test_lightning_checkpoint_with_agent_prefix(light_agent, records, tmp_path):
     src = _trained(light_agent, records)
     src.eval()

@@ -55,6 +55,7 @@ def test_v2_score_targets(records, v2_cache):
 
 
 @pytest.mark.parametrize("loss", ["distill", "dpo"])
+@pytest.mark.slow
 def test_distill_and_dpo_train_on_epdms(light_agent, records, v2_cache, loss):
     agent = light_agent(loss=loss, score_source=PDMSCache(v2_cache))
     items = []

@@ -38,6 +38,7 @@ def test_sensor_config(light_agent):
 
 
 @pytest.mark.parametrize("loss", ["distill", "dpo", "score"])
+@pytest.mark.slow
 def test_training_step(light_agent, records, loss):
     agent = light_agent(loss=loss)
     assert agent.name() == "DriveDPOAgent"

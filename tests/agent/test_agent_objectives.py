@@ -139,6 +139,7 @@ def test_pre_objective_checkpoints_load(loss):
     assert obj["format"] == "drivedpo-agent" and obj["version"] == 1 and obj["loss"] == loss
 
 
+@pytest.mark.slow
 def test_dpo_checkpoint_into_distill_and_init_from_dpo(tmp_path):
     """A DPO checkpoint scores with a distill agent (reference keys ignored); as init_checkpoint_path of a DPO
     agent the reference becomes the loaded policy."""

@@ -29,6 +29,7 @@ def suite(synthetic_suite):
     return synthetic_suite(8, seed=3)
 
 
+@pytest.mark.slow
 def test_build_writes_vocabulary_and_sidecar_deterministically(suite, tmp_path, capsys):
     out1, out2 = tmp_path / "a" / "v.npy", tmp_path / "b" / "v.npy"
     assert _run(["anchors", "build", "--scenes", suite, "--n", "5", "--out", str(out1), "--seed", "4", "--quiet"]) == 0

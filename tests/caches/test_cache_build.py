@@ -27,6 +27,7 @@ def _build(out, env, **kw):
     return build_cache(out, env["a40"], scenes_dir=env["scenes"], **kw)
 
 
+@pytest.mark.slow
 def test_values_match_scorer(cache_env):
     c = PDMSCache(cache_env["ref"])
     assert len(c) == 10 and c.num_anchors == 48 and c.interval_s == 0.1 and c.scorer_version == "fake-hash-v1"
@@ -43,6 +44,7 @@ def test_values_match_scorer(cache_env):
     assert hdr["plan"]["num_shards"] == 4 and hdr["source"]["kind"] == "scenes"
 
 
+@pytest.mark.slow
 def test_worker_count_determinism(cache_env, tmp_path):
     r = _build(str(tmp_path / "w2"), cache_env, workers=2)
     assert r.ok and r.shards_built == 4

@@ -121,6 +121,7 @@ def test_dataloader_workers(cache_env):
         np.testing.assert_array_equal(seen[i], c.get(t)["pdms"].astype(np.float32))
 
 
+@pytest.mark.slow
 def test_dataloader_spawn_workers(cache_env):
     """With a spawn context the cache travels pickled (no maps) and each worker maps its shards itself."""
     pytest.importorskip("torch")

@@ -237,6 +237,7 @@ def test_build_v2_cache_from_scenes(cache_env, tmp_path):
     assert V2_SCORER.endswith(":score_candidates_v2")
 
 
+@pytest.mark.slow
 def test_build_v2_with_workers_is_byte_identical(cache_env, tmp_path):
     from navsim_drivedpo.caches import build_cache
 

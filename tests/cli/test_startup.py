@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 HEAVY = ("torch", "pandas", "scipy", "matplotlib")
 
@@ -37,6 +39,7 @@ def test_help_imports_nothing_heavy():
     assert not _loaded(code) & set(HEAVY)
 
 
+@pytest.mark.slow
 def test_score_imports_no_torch(tmp_path):
     scene = os.path.join(ROOT, "tests", "fixtures", "scenes_json", "straight_3lane_lead.json")
     code = (
@@ -51,6 +54,7 @@ def test_score_imports_no_torch(tmp_path):
     assert (tmp_path / "r.npz").exists()
 
 
+@pytest.mark.slow
 def test_score_v2_imports_no_torch(tmp_path):
     """``score --metric-set v2``, log replay and reactive (a reactive fixture scene with its lane graph)."""
     fix = os.path.join(ROOT, "tests", "fixtures")
@@ -71,6 +75,7 @@ def test_score_v2_imports_no_torch(tmp_path):
     assert (tmp_path / "r1.npz").exists() and (tmp_path / "r2.npz").exists()
 
 
+@pytest.mark.slow
 def test_package_inits_stay_lazy_and_complete():
     """Importing the light module of a package loads no torch; every public name still resolves."""
     # our own imports: with NAVSIM importable, common.dataclasses loads NAVSIM's, whose import chain (nuPlan) has torch

@@ -14,6 +14,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 NUPLAN_OK = {
@@ -126,6 +128,7 @@ def test_broken_install_with_no_navsim_uses_stand_ins(tmp_path):
     assert "USING False" in r.stdout
 
 
+@pytest.mark.slow
 def test_broken_navsim_agent_module_is_reported(tmp_path):
     files = {
         **_navsim(NAVSIM_DATACLASSES_OK),

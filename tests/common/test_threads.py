@@ -17,6 +17,7 @@ def test_available_cores_is_the_affinity():
     assert available_cores() >= 1
 
 
+@pytest.mark.slow
 def test_use_cores_in_a_child_pinned_to_one_core():
     """A process pinned to one core (as a cache or ablate worker may be) gets one thread everywhere."""
     if not hasattr(os, "sched_setaffinity"):

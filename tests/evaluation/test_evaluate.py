@@ -41,6 +41,7 @@ def test_navsim_column_order():
 
 
 @pytest.mark.parametrize("agent_cls", [ConstantVelocityAgent, HumanAgent])
+@pytest.mark.slow
 def test_baseline_csv_and_average(eval_suite, tmp_path, agent_cls, capsys):
     d, entries = eval_suite
     df = evaluate_agent(agent_cls(), d, str(tmp_path))
@@ -189,6 +190,7 @@ def test_cli_evaluate_several_agents_skips_missing(eval_suite, tmp_path, capsys)
         assert csv["valid"].all() and len(csv) == 4
 
 
+@pytest.mark.slow
 def test_cli_evaluate_yaml_agent(eval_suite, tmp_path):
     d, entries = eval_suite
     cfg = os.path.join(os.path.dirname(__file__), "..", "..", "agent_configs", "drivedpo_agent_light.yaml")

@@ -74,6 +74,7 @@ def tables(tmp_path_factory):
     return ours, navsim, out
 
 
+@pytest.mark.slow
 def test_same_rows_and_columns(tables):
     ours, navsim, out = tables
     assert list(ours.columns) == list(navsim.columns) + ["family"]
@@ -83,6 +84,7 @@ def test_same_rows_and_columns(tables):
     assert list(written.columns) == list(ours.columns)
 
 
+@pytest.mark.slow
 def test_every_cell_equals_navsim(tables):
     ours, navsim, _ = tables
     a = navsim.set_index("token")

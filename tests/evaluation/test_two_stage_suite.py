@@ -24,6 +24,7 @@ def suite(tmp_path_factory):
     return d, os.path.join(d, "two_stage_mapping.yaml")
 
 
+@pytest.mark.slow
 def test_one_stage_selection_leaves_the_extra_frames_out(suite):
     d, mp = suite
     plain = select_scenes(d)
@@ -33,6 +34,7 @@ def test_one_stage_selection_leaves_the_extra_frames_out(suite):
     assert len(select_scenes(d, "two_stage")) == 2 * (1 + 2 * 2)
 
 
+@pytest.mark.slow
 def test_evaluate_two_stage_on_the_suite(suite, tmp_path, capsys):
     d, mp = suite
     out = tmp_path / "eval"

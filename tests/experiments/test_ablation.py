@@ -26,6 +26,7 @@ def _result(out, variant, seed):
         return json.load(fh)
 
 
+@pytest.mark.slow
 def test_table_has_every_variant_and_seed(tiny):
     cfg, out = tiny
     df = pd.read_csv(os.path.join(out, "ablation.csv"))
@@ -51,6 +52,7 @@ def test_table_has_every_variant_and_seed(tiny):
     assert set(summ[summ.variant == "unified"].family) >= {"all", "narrow_curve"}
 
 
+@pytest.mark.slow
 def test_control_has_the_epochs_of_distill_plus_dpo(tiny):
     cfg, out = tiny
     for s in range(cfg.seeds):
@@ -77,6 +79,7 @@ def test_control_has_the_epochs_of_distill_plus_dpo(tiny):
         assert lrs(ctl)[-1][1] < 0.5 * cfg.dpo_lr  # annealed within the stage
 
 
+@pytest.mark.slow
 def test_supervision_weights_and_k(tiny):
     cfg, out = tiny
     want = {
@@ -97,6 +100,7 @@ def test_supervision_weights_and_k(tiny):
             assert _result(out, f"dpo_{v}", s)["rejection"] == v
 
 
+@pytest.mark.slow
 def test_vocabulary_pool_is_disjoint_from_evaluated_scenes(tiny):
     cfg, out = tiny
     pool = json.load(open(os.path.join(out, "pool_tokens.json")))
@@ -109,6 +113,7 @@ def test_vocabulary_pool_is_disjoint_from_evaluated_scenes(tiny):
     assert "## Vocabulary coverage" in md and "| test |" in md
 
 
+@pytest.mark.slow
 def test_cache_lookup_evaluation_equals_evaluate_agent(tiny, tmp_path):
     from navsim_drivedpo.evaluation.common import load_agent
     from navsim_drivedpo.evaluation.evaluate import evaluate_agent
@@ -136,6 +141,7 @@ def test_cache_lookup_evaluation_equals_evaluate_agent(tiny, tmp_path):
             )
 
 
+@pytest.mark.slow
 def test_resume_skips_complete_runs_and_reruns_a_killed_one(tiny, capsys):
     cfg, out = tiny
     res = lambda v, s: os.path.join(out, "runs", f"seed{s}", v, "result.json")
@@ -205,6 +211,7 @@ def test_default_variants_leave_out_the_supplementary_run_and_all_adds_it():
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+@pytest.mark.slow
 def test_run_workers_die_when_ablate_alone_is_killed(tmp_path):
     """An orphaned run worker would keep training into a run folder that the next ablate resumes."""
     import signal

@@ -32,6 +32,7 @@ def _log(out, name, seed, stage):
         return [json.loads(x) for x in fh]
 
 
+@pytest.mark.slow
 def test_start_is_chosen_by_the_plateau_rule_on_val(tiny):
     cfg, out, s = tiny
     trace = [t["val"] for t in s["trace"]]
@@ -47,6 +48,7 @@ def test_start_is_chosen_by_the_plateau_rule_on_val(tiny):
         assert r["val"]["all"]["PDMS"] == pytest.approx(s["trace"][0]["val"][seed])
 
 
+@pytest.mark.slow
 def test_control_and_dpo_share_the_start_and_the_schedule(tiny):
     cfg, out, s = tiny
     start, ctl = s["start"]["step"], s["control"]["step"]
@@ -64,6 +66,7 @@ def test_control_and_dpo_share_the_start_and_the_schedule(tiny):
         assert lrs(_log(out, ctl, seed, "distill")) == lrs(_log(out, "dpo_imitation", seed, "dpo"))
 
 
+@pytest.mark.slow
 def test_paired_differences_are_recomputed_from_the_per_scene_scores(tiny):
     cfg, out, s = tiny
     ctl = s["control"]["step"]
@@ -84,6 +87,7 @@ def test_paired_differences_are_recomputed_from_the_per_scene_scores(tiny):
         assert head in md
 
 
+@pytest.mark.slow
 def test_replication_split_is_disjoint_and_scored(tiny):
     cfg, out, s = tiny
     fams = json.load(open(os.path.join(out, "replication", "families.json")))
@@ -95,6 +99,7 @@ def test_replication_split_is_disjoint_and_scored(tiny):
     assert r["replication"]["all"]["n"] == len(fams["families"]) and "replication" in s["splits"]
 
 
+@pytest.mark.slow
 def test_diagnostics_at_start_and_end(tiny):
     cfg, out, s = tiny
     for label in ("start", "control", "dpo_imitation"):
@@ -106,6 +111,7 @@ def test_diagnostics_at_start_and_end(tiny):
                 assert d["mode"]["touch"] == pytest.approx(1.0)  # the mode rule rejects every unsafe decision
 
 
+@pytest.mark.slow
 def test_rerun_resumes_without_training(tiny, capsys):
     cfg, out, s = tiny
     capsys.readouterr()

@@ -21,6 +21,7 @@ LABELS = (
 )
 
 
+@pytest.mark.slow
 def test_demo_tiny(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "demo"

@@ -29,6 +29,7 @@ def test_diagnostics_values_by_hand():
         preference_diagnostics(pc, pr, rc, rr, beta=0.0)
 
 
+@pytest.mark.slow
 def test_dpo_raises_heldout_accuracy_on_a_tiny_policy(make_anchors):
     """A linear policy over 16 anchors; whether a scene is 'left' or 'right' (its feature sign) decides which
     anchors are safe.  Pairs on held-out scenes are fixed at the start; training Safety DPO (default config,

@@ -36,6 +36,7 @@ def test_argmax_trajectory_is_vocabulary_entry(small_cfg, small_vocab, make_feat
     assert torch.equal(model.vocabulary, small_vocab)
 
 
+@pytest.mark.slow
 def test_anchor_tokens_computed_once_and_shared(small_cfg, small_vocab, make_feats):
     model = DriveDPOPolicy(small_cfg, small_vocab).eval()
     calls, queries = [], []
@@ -53,6 +54,7 @@ def test_anchor_tokens_computed_once_and_shared(small_cfg, small_vocab, make_fea
         assert torch.equal(q[0], model.anchor_tokens())
 
 
+@pytest.mark.slow
 def test_gradients_reach_every_trainable_parameter(make_feats):
     cfg = light_config(num_anchors=64, use_camera=True)  # camera path too: exercises the fusion convs
     model = DriveDPOPolicy(cfg).train()

@@ -41,6 +41,7 @@ def test_torchvision_layout_and_parameter_counts(r34):
     assert tuple(sd["fc.weight"].shape) == (1000, 512) and tuple(sd["fc.bias"].shape) == (1000,)
 
 
+@pytest.mark.slow
 def test_state_dict_round_trip_strict(tmp_path, r34):
     path = tmp_path / "resnet34-torchvision.pth"
     torch.save(r34.state_dict(), path)

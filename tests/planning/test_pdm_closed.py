@@ -61,6 +61,7 @@ def test_fixtures_present():
 
 
 @pytest.mark.parametrize("path", PDMC, ids=[os.path.basename(p)[:-4] for p in PDMC])
+@pytest.mark.slow
 def test_plan_matches_navsim(path, runs):
     name = os.path.basename(path)[:-4]
     fx, json_path, scene, res = runs[name]

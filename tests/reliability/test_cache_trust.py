@@ -45,6 +45,7 @@ def _write_index(d, idx):
         json.dump(idx, fh)
 
 
+@pytest.mark.slow
 def test_every_cached_scene_carries_its_scene_hash(env):
     import hashlib
 
@@ -250,6 +251,7 @@ def test_a_fifo_as_header_or_index_never_hangs(env, tmp_path):
 
 @pytest.mark.parametrize("metric_set", ["v1.1", "v2"])
 @pytest.mark.parametrize("damage", ["flipped_byte", "truncated", "deleted"])
+@pytest.mark.slow
 def test_resume_over_a_damaged_shard_rebuilds_it_byte_identical(env, tmp_path, capsys, metric_set, damage):
     """`cache build` resumed over a shard that fails its checksum (a flipped byte: sizes unchanged), is truncated
     or is gone rebuilds that shard and says so (was: "3 already complete" over a shard every loader refuses); the

@@ -85,6 +85,7 @@ def _gen(out, n, seed, *extra):
     )
 
 
+@pytest.mark.slow
 def test_regenerating_into_a_folder_with_stale_scenes(tmp_path, capsys):
     out = tmp_path / "suite"
     assert _gen(out, 2, 0) == 0

@@ -57,6 +57,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("start_method", ["forkserver", "spawn"])
+@pytest.mark.slow
 def test_workers_die_when_only_their_parent_is_killed(env, tmp_path, start_method):
     code = textwrap.dedent(f"""
         from navsim_drivedpo.caches import build_cache
@@ -93,6 +94,7 @@ def test_workers_die_when_only_their_parent_is_killed(env, tmp_path, start_metho
             p.wait()
 
 
+@pytest.mark.slow
 def test_an_interrupted_checkpoint_save_is_cleaned_on_the_next_start(env, tmp_path):
     """A child killed (SIGKILL) in the middle of an atomic checkpoint save leaves its temporary file; the next
     training start in that run directory removes it and writes complete checkpoints."""
@@ -138,6 +140,7 @@ def test_an_interrupted_checkpoint_save_is_cleaned_on_the_next_start(env, tmp_pa
 
 
 @pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o027, 0o640), (0o077, 0o600), (0o002, 0o664)])
+@pytest.mark.slow
 def test_output_files_get_the_umask_mode(env, tmp_path, umask, mode):
     """Atomic writes (mkstemp makes 0600) end with the mode a plain open() would give: 0666 & ~umask; checked on
     the writers' own outputs: text / bytes / npz, a scene file, a cache's header, index and shards."""

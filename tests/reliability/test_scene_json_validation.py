@@ -234,6 +234,7 @@ def test_polygons_the_scorer_accepts_import_and_far_degenerate_ones_are_dropped(
     assert d["map"]["polygons"][i]["token"] not in scene_from_json_dict(d, "a.json").map.tokens
 
 
+@pytest.mark.slow
 def test_every_exported_synthetic_scene_imports(tmp_path):
     """Export then import: the importer's checks refuse none of the project's own scenes (one per family)."""
     from navsim_drivedpo.scenes.scene_json import scene_to_json_dict

@@ -32,6 +32,7 @@ def suite(tmp_path_factory):
     return d, mp, splits.pop()
 
 
+@pytest.mark.slow
 def test_resolve_frames_names_the_left_out_pairs(suite, capsys):
     d, mp, split = suite
     mapping, stage, _ = resolve_frames(d, mp, split)

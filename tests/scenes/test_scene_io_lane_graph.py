@@ -120,6 +120,7 @@ def _header(edit):
         (lambda a, h: h.pop("lane_graph"), "lane_graph_", "without a 'lane_graph' header"),
     ],
 )
+@pytest.mark.slow
 def test_corrupt_lane_graph_is_rejected(saved, tmp_path, mutate, field, reason):
     bad = str(tmp_path / "bad.scene.npz")
     _rewrite(saved, bad, mutate)

@@ -29,6 +29,7 @@ def _rewrite_header(path, edit):
         np.savez(fh, **arrays)
 
 
+@pytest.mark.slow
 def test_synthetic_scenes_carry_the_v2_block(suite):
     for f in list_scene_files(suite):
         rec = load_scene(f, with_sensors=False)

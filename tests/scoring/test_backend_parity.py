@@ -61,6 +61,7 @@ def _both(scene, cands, interval, label):
 
 
 @pytest.mark.parametrize("path", SCENES, ids=[os.path.basename(p)[:-5] for p in SCENES])
+@pytest.mark.slow
 def test_random_anchor_sets_agree(path):
     scene = load_scene_json(path)
     seed = sum(map(ord, os.path.basename(path)))
@@ -75,6 +76,7 @@ def test_scene_with_few_candidates_and_coarse_interval_agree():
     _both(scene, cands, 0.5, "0.5 s")
 
 
+@pytest.mark.slow
 def test_full_vocabulary_agrees(vocab_8192_path):
     vocab = np.load(vocab_8192_path).astype(np.float64)
     for path in SCENES[::4]:
@@ -82,6 +84,7 @@ def test_full_vocabulary_agrees(vocab_8192_path):
 
 
 @pytest.mark.parametrize("family", ["lead_braking", "intersection", "multilane_lane_change"])
+@pytest.mark.slow
 def test_synthetic_scenes_agree(family):
     from navsim_drivedpo.synthetic.generator import generate_scene
 

@@ -2,10 +2,13 @@
 
 import os
 
+import pytest
+
 from navsim_drivedpo.anchors.vocabulary import shipped_vocabulary_path
 from navsim_drivedpo.cli import main
 
 
+@pytest.mark.slow
 def test_bench_cache_runs(capsys):
     shipped = shipped_vocabulary_path()
     assert main(["bench", "cache", "--scenes", "2", "--anchors", shipped]) == 0

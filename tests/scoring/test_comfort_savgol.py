@@ -63,6 +63,7 @@ def test_comfort_checks_equal_direct_scipy_filtering():
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_scoring_imports_no_scipy_signal():
     """``drivedpo score`` start-up: scoring (comfort included) must not import scipy.signal (seconds here)."""
     import os

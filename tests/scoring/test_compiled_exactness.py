@@ -56,6 +56,7 @@ def _check_polygons(polys, rng):
     return n
 
 
+@pytest.mark.slow
 def test_point_in_polygon_is_geos_on_scene_polygons():
     rng = np.random.default_rng(3)
     n = sum(_check_polygons(ScoringContext.build(load_scene_json(p)).polygons, rng) for p in SCENES)

@@ -87,6 +87,7 @@ def _check(run, fx, name, filtered=True):
 
 
 @pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
+@pytest.mark.slow
 def test_edge_scene_matches_navsim_v2(path, backend):
     fx = np.load(path)
     name, scene = _scene(fx)
@@ -100,6 +101,7 @@ def test_edge_scene_matches_navsim_v2(path, backend):
     )
 
 
+@pytest.mark.slow
 def test_filter_off_matches_navsim_v2_filter_off():
     """score_candidates_v2(human_filter=False) = NAVSIM with human_penalty_filter off (u_score)."""
     for path in EDGE:
@@ -159,6 +161,7 @@ def _decode(fx):
 
 
 @pytest.mark.parametrize("path", VOCAB, ids=[os.path.basename(p)[:-4] for p in VOCAB])
+@pytest.mark.slow
 def test_full_vocabulary_matches_navsim_v2(path, vocab_8192_path, backend):
     """All 8192 public anchors at 0.1 s (compact fixtures): every discrete metric equal, EP / EPDMS <= 1e-9."""
     raw = np.load(path)
@@ -193,6 +196,7 @@ SAMPLE = sorted(glob.glob(os.path.join(FIX, "vocab_sample", "*.npz")))
 
 
 @pytest.mark.parametrize("path", SAMPLE, ids=[os.path.basename(p)[:-4] for p in SAMPLE])
+@pytest.mark.slow
 def test_vocabulary_sample_matches_navsim_v2(path, vocab_8192_path, backend):
     """256 anchors drawn from the public vocabulary (``anchor_rows``), 0.1 s, on every v2 fixture scene."""
     raw = np.load(path)

@@ -99,6 +99,7 @@ def _check(z, scene, graph, backend, world, rows=None, **kw):
 
 
 @pytest.mark.parametrize("npz", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
+@pytest.mark.slow
 def test_reactive_parity(npz, backend):
     z, scene, graph = _load(npz)
     assert z["valid"].all()
@@ -120,6 +121,7 @@ def test_reactive_parity(npz, backend):
         assert np.abs(d).max(initial=0.0) <= 1e-9, f"{name} #{i}: IDM poses differ by {np.abs(d).max()}"
 
 
+@pytest.mark.slow
 def test_collinear_agent_is_ahead_as_in_nuplan():
     """The two candidates whose TTC hinges on the rounding of the "agent ahead" dot product: NAVSIM's stored TTC
     is one of the roundings, the scorer's is nuPlan's expression on the running machine."""
@@ -148,6 +150,7 @@ def test_reactive_differs_from_log_replay():
     assert changed > 0
 
 
+@pytest.mark.slow
 def test_shortcut_worlds_are_exact():
     """Candidates the shortcut scores in the ego-free world have exactly that world when simulated alone."""
     from navsim_drivedpo.simulation.pdm_simulator import simulate
@@ -170,6 +173,7 @@ def test_shortcut_worlds_are_exact():
     assert shared_total >= 100
 
 
+@pytest.mark.slow
 def test_shortcut_off_gives_the_same_scores():
     z, scene, graph = _load(os.path.join(FIX, "straight_3lane_lead.npz"))
     a = score_candidates_v2_reactive(scene, z["candidates"], 0.5, graph, backend="numpy", human_filter=False)
@@ -184,6 +188,7 @@ SAMPLE = sorted(glob.glob(os.path.join(FIX, "vocab_sample", "*.npz")))
 
 
 @pytest.mark.parametrize("npz", SAMPLE, ids=[os.path.basename(p)[:-4] for p in SAMPLE])
+@pytest.mark.slow
 def test_vocabulary_sample_reactive_parity(npz, vocab_8192_path):
     """96 public-vocabulary anchors at 0.1 s per scene (``anchor_rows``), real NAVSIM v2.2 reactive scores."""
     z = np.load(npz)

@@ -52,6 +52,7 @@ def _simulated(name, n=4096, seed=0):
 
 
 @pytest.mark.parametrize("name", ["v2_irregular_times_offroute_red", "v2_red_light_stopline", "v2_red_light_inside_t0"])
+@pytest.mark.slow
 def test_tlc_prefilter_changes_no_decision(name, monkeypatch):
     from navsim_drivedpo.scoring.ego_geometry import ego_coords
 
@@ -187,6 +188,7 @@ def test_intersection_test_by_raster_equals_shapely(name):
 @pytest.mark.parametrize(
     "name", ["v2_lk_inside", "v2_lk_outside", "intersection_crossing_ttc", "curved_narrow_road_dac"]
 )
+@pytest.mark.slow
 def test_compiled_lane_keeping_equals_numpy(name):
     from navsim_drivedpo.scoring.ego_geometry import ego_coords
 

@@ -56,6 +56,7 @@ def _compare(run, fx, label, extra=()):
 
 
 @pytest.mark.parametrize("path", EDGE, ids=[os.path.basename(p)[:-4] for p in EDGE])
+@pytest.mark.slow
 def test_edge_case_scene_matches_navsim(path, backend):
     fx = np.load(path)
     name = os.path.basename(path)[:-4]
@@ -75,6 +76,7 @@ def test_edge_fixtures_are_present():
 
 
 @pytest.mark.parametrize("path", VOCAB, ids=[os.path.basename(p)[:-4] for p in VOCAB])
+@pytest.mark.slow
 def test_full_vocabulary_matches_navsim(path, vocab_8192_path, backend):
     fx = np.load(path)
     vocab = np.load(vocab_8192_path)

@@ -63,12 +63,14 @@ def _check(path, backend="numpy", **kw):
 
 
 @pytest.mark.parametrize("path", NPZ, ids=[os.path.basename(p)[:-4] for p in NPZ])
+@pytest.mark.slow
 def test_collinear_lead_matches_navsim(path, backend):
     """Equal to NAVSIM v1.1 on the running machine: stored values where they do not hinge on rounding, nuPlan's
     expression evaluated here where they do."""
     _check(path, backend)
 
 
+@pytest.mark.slow
 def test_the_fixtures_exercise_the_edge():
     """Many candidates hinge on the rounding of the "ahead" dot product: the fixtures test the edge."""
     assert len(NPZ) == 4
@@ -77,6 +79,7 @@ def test_the_fixtures_exercise_the_edge():
 
 
 @pytest.mark.parametrize("platform", [FUSED, PLAIN], ids=["fused", "plain"])
+@pytest.mark.slow
 def test_simulated_platform_where_navsim_and_scorer_round_alike(monkeypatch, platform):
     """On a platform whose ddot fuses its multiply-adds (as the fixtures' machine did) or does not, NAVSIM and the
     scorer (both through numpy's np.dot / np.linalg.norm) round alike: the check passes on both, and the two
@@ -118,6 +121,7 @@ def test_a_wrong_decision_at_the_edge_fails(monkeypatch):
             _check(p)
 
 
+@pytest.mark.slow
 def test_a_changed_stored_value_fails():
     """A stored TTC flipped on a candidate that does not hinge on rounding is reported."""
     fx = np.load(NPZ[0])

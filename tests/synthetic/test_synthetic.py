@@ -17,6 +17,7 @@ def _ego_local(m, xy):
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
+@pytest.mark.slow
 def test_same_seed_same_files(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     generate_suite(str(a), 12, seed=5, progress=False)
@@ -32,6 +33,7 @@ def test_same_seed_same_files(tmp_path):
     assert {e["token"] for e in mc["scenes"]}.isdisjoint({e["token"] for e in ma["scenes"]})
 
 
+@pytest.mark.slow
 def test_every_family_is_valid_navsim_shaped():
     for fam in FAMILIES:
         rec = generate_scene(fam, 1, 0)
@@ -110,6 +112,7 @@ def test_narrow_curve_leaves_road_with_small_lateral_offset():
     assert not shapely.contains_xy(drivable, corner[0] - shift * nx, corner[1] - shift * ny)
 
 
+@pytest.mark.slow
 def test_intersection_has_crossing_traffic_and_lights():
     seen_red = seen_green = False
     for idx in range(8):

@@ -44,6 +44,7 @@ def _header(raw):
     return json.loads(np.load(io.BytesIO(raw)).tobytes().decode())
 
 
+@pytest.mark.slow
 def test_plain_suite_is_unchanged(suites):
     plain, _ = suites
     m = _manifest(plain)
@@ -156,6 +157,7 @@ def test_frames_are_one_world_at_the_right_times(suites):
 
 
 @pytest.mark.parametrize("family", list(FAMILIES))
+@pytest.mark.slow
 def test_extended_grid_world_equals_the_suites_on_shared_steps(family):
     """generate_two_stage checks it (RuntimeError otherwise); every family, and perturbed starts are valid."""
     b = generate_two_stage(family, 11, 4, 3)
@@ -169,6 +171,7 @@ def test_extended_grid_world_equals_the_suites_on_shared_steps(family):
     np.testing.assert_array_equal(g.t[lo : lo + DEFAULT_GRID.n], DEFAULT_GRID.t)
 
 
+@pytest.mark.slow
 def test_resume_and_determinism(suites, tmp_path):
     _, ts = suites
     again = str(tmp_path / "again")
@@ -185,6 +188,7 @@ def test_resume_and_determinism(suites, tmp_path):
         assert f1.read() == f2.read()
 
 
+@pytest.mark.slow
 def test_cli_two_stage(tmp_path, capsys):
     from navsim_drivedpo.cli import main
 

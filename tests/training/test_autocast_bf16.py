@@ -128,6 +128,7 @@ def test_policy_eval_under_bf16(self_attention):
 
 
 @pytest.mark.parametrize("loss", ["distill", "dpo"])
+@pytest.mark.slow
 def test_training_and_validation_step_under_bf16(data, loss):
     """Stage 1 (distill) and stage 2 (dpo, with its frozen reference in eval mode): one optimiser step in train
     mode, then a validation step (eval mode, no grad), both under CPU bf16 autocast, as Lightning runs them."""

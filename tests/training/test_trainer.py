@@ -51,6 +51,7 @@ def _lines(path):
         return [json.loads(x) for x in fh]
 
 
+@pytest.mark.slow
 def test_both_stages_log_every_loss_part(setup, tmp_path):
     cfg = _cfg(setup, tmp_path / "run")
     out = train(cfg)
@@ -78,6 +79,7 @@ def test_both_stages_log_every_loss_part(setup, tmp_path):
     assert any(k.startswith("reference_policy.") for k in st["agent"])
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_identical_weights(setup, tmp_path):
     ds = build_dataset(_cfg(setup, tmp_path / "x"))
     full = train_stage(_cfg(setup, tmp_path / "full"), "distill", dataset=ds)
@@ -96,6 +98,7 @@ def test_killed_run_resumes_to_identical_weights(setup, tmp_path):
     assert strip(la) == strip(lb)
 
 
+@pytest.mark.slow
 def test_a_truncated_state_last_falls_back_to_the_epoch_state_beside_it(setup, tmp_path, capsys):
     ds = build_dataset(_cfg(setup, tmp_path / "x"))
     full = train_stage(_cfg(setup, tmp_path / "full"), "distill", dataset=ds)
@@ -182,6 +185,7 @@ def test_dataset_keeps_images_uint8_until_batching():
     assert ds[0][0]["camera_feature"].dtype == torch.float32
 
 
+@pytest.mark.slow
 def test_heldout_dpo_diagnostics_are_logged_and_move(setup, tmp_path):
     """Fixed held-out pairs: logged at step 0 (margin 0 vs the stage-start policy by construction) and at every
     epoch end; DPO (here with a large lr and no distillation auxiliary, so only DPO moves the policy) must lift

@@ -115,6 +115,7 @@ def test_missing_matplotlib_message(monkeypatch):
         require_matplotlib()
 
 
+@pytest.mark.slow
 def test_plot_family_sensors(synthetic_suite, tmp_path):
     pytest.importorskip("matplotlib")
     from navsim_drivedpo.viz.scene import plot_family_sensors
