@@ -48,7 +48,7 @@ NAVSIM_ENV ?= $(or $(TMPDIR),/tmp)/navsim-v1.1-py39
 
 test-navsim-env:
 	NAVSIM_SRC="$(NAVSIM_SRC)" NUPLAN_SRC="$(NUPLAN_SRC)" PYTHON39="$(PYTHON39)" NAVSIM_ENV="$(NAVSIM_ENV)" \
-		bash tools/navsim_e2e/build_navsim_env.sh
+		bash dev/navsim_e2e/build_navsim_env.sh
 
 # The benchmarks take their inputs as arguments: the checkout's JSON edge scenes and, when present, the public
 # 8192-anchor vocabulary next to the checkout (else the package's default vocabulary).

@@ -10,7 +10,7 @@ every stage per backend (:func:`print_stage_split`).
 Inputs are arguments (:func:`run_scoring_bench`; ``drivedpo bench score``): the vocabulary (default: the package's
 default vocabulary), an optional folder of pdm-scene/1 JSON scenes (``make bench`` passes the edge scenes of
 ``tests/fixtures/scenes_json``) plus three synthetic scenes. With ``navsim`` (a NAVSIM v1.1 checkout) and
-``navsim_timing`` (the timing script, ``tools/navsim_parity/navsim_timing.py`` in a checkout), NAVSIM's own
+``navsim_timing`` (the timing script, ``dev/navsim_parity/navsim_timing.py`` in a checkout), NAVSIM's own
 per-candidate and batched scoring of the same anchors on the first JSON scene run in the same invocation (in
 NAVSIM's environment, as a subprocess), and both ratios are printed.
 """
@@ -105,7 +105,7 @@ def run_scoring_bench(
     keep_freed_memory()  # as the cache workers score (opt-in process tuning, scoring/allocator.py)
 
     if navsim and not navsim_timing:
-        raise ValueError("--navsim needs --navsim-timing FILE (tools/navsim_parity/navsim_timing.py of a checkout)")
+        raise ValueError("--navsim needs --navsim-timing FILE (dev/navsim_parity/navsim_timing.py of a checkout)")
     path = resolve_vocabulary_path(vocabulary)
     anchors = np.load(path, allow_pickle=False).astype(np.float64)
     interval = 0.1 if anchors.shape[1] == 40 else 0.5

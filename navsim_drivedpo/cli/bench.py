@@ -98,7 +98,7 @@ def register(sub) -> None:
         "--navsim-timing",
         default=None,
         metavar="FILE",
-        help="NAVSIM timing script (tools/navsim_parity/navsim_timing.py of a checkout); needed with --navsim",
+        help="NAVSIM timing script (dev/navsim_parity/navsim_timing.py of a checkout); needed with --navsim",
     )
     s.add_argument("--navsim-sample", type=int, default=100, help="candidates timed one by one in NAVSIM")
     s.set_defaults(func=_cmd_score)
@@ -129,7 +129,7 @@ def register(sub) -> None:
     p.add_argument("--navsim", default=None, help="NAVSIM v1.1 checkout (folder containing navsim/) for the ratio")
     p.add_argument("--nuplan", default=None, help="nuplan-devkit checkout (folder containing nuplan/)")
     p.add_argument("--navsim-python", default=None, help="python of an environment where NAVSIM's deps are installed")
-    p.add_argument("--navsim-timing", default=None, metavar="FILE", help="tools/navsim_parity/navsim_timing.py")
+    p.add_argument("--navsim-timing", default=None, metavar="FILE", help="dev/navsim_parity/navsim_timing.py")
     p.add_argument("--navsim-sample", type=int, default=20, help="candidates timed one by one in NAVSIM")
     p.set_defaults(func=_cmd_api)
     g = b.add_parser("agent", help="light-config training step, compute_trajectory, parameter counts")

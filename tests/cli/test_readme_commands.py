@@ -10,6 +10,8 @@ import re
 from navsim_drivedpo.cli.main import GROUPS, build_parser
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
+#: a path built into the source checkout (its test, tool or fixture folders), an absolute path, or __file__
+CHECKOUT_PATH = r"""os\.path\.join\([^)]*["'](tests|tools|dev|fixtures)["']|["']/work/|__file__"""
 
 
 def _choices(parser: argparse.ArgumentParser) -> dict:
@@ -76,6 +78,6 @@ def test_cli_and_bench_build_no_paths_into_the_checkout():
             with open(os.path.join(pkg, sub, f)) as fh:
                 for i, line in enumerate(fh, 1):
                     code = line.split("#")[0]
-                    if re.search(r"""os\.path\.join\([^)]*["'](tests|tools|fixtures)["']|["']/work/|__file__""", code):
+                    if re.search(CHECKOUT_PATH, code):
                         bad.append(f"{sub}/{f}:{i}: {line.strip()}")
     assert not bad, "paths into the checkout:\n" + "\n".join(bad)

@@ -3,7 +3,7 @@
 Fixture tests/fixtures/navsim_v2_reactive/two_stage.npz: a hand-made score table (3 original pairs with 2, 3
 and 2 second-stage pairs; one group far from its endpoints, so uniform weights) run through NAVSIM's
 ``create_scene_aggregators``, ``compute_final_scores`` and ``calculate_individual_mapping_scores``
-(tools/navsim_parity/v2_reactive/make_two_stage_fixture.py).
+(dev/navsim_parity/v2_reactive/make_two_stage_fixture.py).
 """
 
 import os

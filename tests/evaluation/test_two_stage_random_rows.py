@@ -1,7 +1,7 @@
 """The two-stage aggregation (evaluation/two_stage.py) on a second NAVSIM v2.2 fixture: seeded random per-frame
 rows (metrics from their value sets, smooth simulated state series, times 0.5 s apart; 4 original pairs x 3
 second-stage pairs) run through NAVSIM's own ``create_scene_aggregators``, ``compute_final_scores`` and
-``calculate_individual_mapping_scores`` (tools/navsim_parity/v2/make_two_stage_fixture.py): EC of every pair
+``calculate_individual_mapping_scores`` (dev/navsim_parity/v2/make_two_stage_fixture.py): EC of every pair
 equal, weights, final scores and the combined / stage-one / stage-two summaries within 1e-12."""
 
 import os

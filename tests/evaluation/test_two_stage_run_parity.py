@@ -1,6 +1,6 @@
 """``drivedpo evaluate --two-stage`` end to end against the REAL NAVSIM v2.2 ``run_pdm_score.py``.
 
-tools/navsim_parity/v2_reactive/make_two_stage_scenes.py builds 32 frames from 4 reactive fixture scenes (per
+dev/navsim_parity/v2_reactive/make_two_stage_scenes.py builds 32 frames from 4 reactive fixture scenes (per
 base: now, previous, 3 synthetic pairs 4 s later around the endpoint of now's trajectory) with the trajectory the
 "agent" submits on each; make_two_stage_run_fixture.py ran NAVSIM's own ``main`` / ``run_pdm_score`` on them with
 the reactive IDM traffic for both stages (only dataset readers stubbed) and left its CSV,
@@ -24,7 +24,7 @@ from navsim_drivedpo.scenes.scene_json import load_scene_json
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..")
 FIX = os.path.join(ROOT, "tests", "fixtures", "navsim_v2_reactive", "two_stage_run")
-TOOL = os.path.join(ROOT, "tools", "navsim_parity", "v2_reactive", "make_two_stage_scenes.py")
+TOOL = os.path.join(ROOT, "dev", "navsim_parity", "v2_reactive", "make_two_stage_scenes.py")
 DISCRETE = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance")
 DISCRETE += ("traffic_light_compliance", "time_to_collision_within_bound", "lane_keeping", "history_comfort")
 DISCRETE += ("two_frame_extended_comfort",)

@@ -30,7 +30,7 @@ NAVSIM = _navsim_available()
 needs_navsim = pytest.mark.skipif(
     not NAVSIM,
     reason="NAVSIM v1.1 + nuplan-devkit not importable (set DRIVEDPO_NAVSIM_ROOT and "
-    "DRIVEDPO_NUPLAN_ROOT to the checkouts, see tools/navsim_parity/README.md)",
+    "DRIVEDPO_NUPLAN_ROOT to the checkouts, see dev/navsim_parity/README.md)",
 )
 
 
@@ -97,7 +97,7 @@ def test_scene_passthrough():
 def test_real_metric_cache_through_adapter(name, tmp_path):
     """A real NAVSIM MetricCache (NAVSIM's PDM-Closed trajectory, NAVSIM's own dump()) read by our adapter
     scores like NAVSIM's pdm_score (fixture) and like our JSON import of the same scene."""
-    sys.path.insert(0, os.path.join(REPO, "tools", "navsim_parity"))
+    sys.path.insert(0, os.path.join(REPO, "dev", "navsim_parity"))
     mk = importlib.import_module("make_pdm_closed_fixtures")
     nfj = importlib.import_module("navsim_from_json")
     from navsim.planning.metric_caching.metric_cache import MetricCache

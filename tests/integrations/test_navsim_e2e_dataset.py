@@ -1,7 +1,7 @@
-"""tools/navsim_e2e/make_dataset.py writes a dataset that NAVSIM v1.1 itself reads: its SceneLoader (all sensors),
+"""dev/navsim_e2e/make_dataset.py writes a dataset that NAVSIM v1.1 itself reads: its SceneLoader (all sensors),
 nuPlan's GPKG map API and NAVSIM's MetricCacheProcessor (PDM-Closed on the map). Needs the real NAVSIM v1.1 +
 nuplan-devkit (DRIVEDPO_NAVSIM_ROOT / DRIVEDPO_NUPLAN_ROOT, see README) and geopandas / pyogrio; skipped otherwise.
-The full walk-through (NAVSIM's four scripts) is tools/navsim_e2e/run_walkthrough.sh."""
+The full walk-through (NAVSIM's four scripts) is dev/navsim_e2e/run_walkthrough.sh."""
 
 import importlib.util
 import os
@@ -18,7 +18,7 @@ pytestmark = [
     pytest.mark.skipif(not USING_NAVSIM, reason="NAVSIM v1.1 not importable (set DRIVEDPO_NAVSIM_ROOT, see README)"),
 ]
 
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "navsim_e2e" / "make_dataset.py"
+TOOL = Path(__file__).resolve().parents[2] / "dev" / "navsim_e2e" / "make_dataset.py"
 
 
 def _navsim_root() -> str:

@@ -1,10 +1,10 @@
-"""tools/navsim_e2e/make_dataset.py --navsim-version v2: the tiny dataset for NAVSIM v2.2's own scripts
-(tools/navsim_e2e/run_walkthrough_v2.sh, docs/navsim_v2.md).
+"""dev/navsim_e2e/make_dataset.py --navsim-version v2: the tiny dataset for NAVSIM v2.2's own scripts
+(dev/navsim_e2e/run_walkthrough_v2.sh, docs/navsim_v2.md).
 
 Without NAVSIM: the v2 split configs (SceneFilter's synthetic-scene fields, the adjacent-scene test filter) and the
 traffic lights of the logs (map lane-connector ids). With geopandas / pyogrio: a 2-scene dataset is written and its
 logs and sensors checked. With NAVSIM v2.2 importable (DRIVEDPO_NAVSIM_ROOT = a v2.2 copy, see
-tools/navsim_e2e/README.md): v2.2's own SceneFilter / SceneLoader read it back, two adjacent scenes per test log."""
+dev/navsim_e2e/README.md): v2.2's own SceneFilter / SceneLoader read it back, two adjacent scenes per test log."""
 
 import importlib.util
 import os
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-TOOL = Path(__file__).resolve().parents[2] / "tools" / "navsim_e2e" / "make_dataset.py"
+TOOL = Path(__file__).resolve().parents[2] / "dev" / "navsim_e2e" / "make_dataset.py"
 LOG_SPLIT = "navsim/planning/script/config/training/default_train_val_test_log_split.yaml"
 
 
@@ -117,7 +117,7 @@ def _navsim_v2():
 @pytest.mark.navsim
 def test_v2_dataset_reads_back_through_navsim_v2(tmp_path, monkeypatch):
     if _navsim_v2() is None:
-        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see tools/navsim_e2e)")
+        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see dev/navsim_e2e)")
     tool = _tool()
     root, out = _write_dataset(tmp_path, tool)
     from navsim.common.dataclasses import SceneFilter, SensorConfig
@@ -147,9 +147,9 @@ def test_v2_dataset_reads_back_through_navsim_v2(tmp_path, monkeypatch):
 
 @pytest.mark.navsim
 def test_two_stage_split_reads_back_through_navsim_v2(tmp_path, monkeypatch):
-    """tools/navsim_e2e/make_two_stage_v2.py: synthetic pairs that NAVSIM v2.2's SceneLoader loads as stage two."""
+    """dev/navsim_e2e/make_two_stage_v2.py: synthetic pairs that NAVSIM v2.2's SceneLoader loads as stage two."""
     if _navsim_v2() is None:
-        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see tools/navsim_e2e)")
+        pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see dev/navsim_e2e)")
     tool = _tool()
     root, out = _write_dataset(tmp_path, tool)
     monkeypatch.setattr("navsim.common.dataclasses.NUPLAN_MAPS_ROOT", str(out / "maps"))

@@ -1,7 +1,7 @@
 """NAVSIM v2 metric caches through the adapter: red lights, ego history, human trajectory, scene type.
 
 The full parity (real NAVSIM v2.2 MetricCache -> adapter -> our EPDMS = NAVSIM's pdm_score on 22 scenes x 49
-candidates) is ``tools/navsim_parity/v2_adapter/check_v2_adapter.py`` (needs NAVSIM v2.2 checkouts); these tests
+candidates) is ``dev/navsim_parity/v2_adapter/check_v2_adapter.py`` (needs NAVSIM v2.2 checkouts); these tests
 check the conversion pieces with duck-typed stand-ins, without NAVSIM."""
 
 from types import SimpleNamespace as NS

@@ -1,5 +1,5 @@
 """PDM-Closed against the real NAVSIM v1.1 PDMClosedPlanner (fixtures from
-tools/navsim_parity/make_pdm_closed_fixtures.py; numbers only, no NAVSIM needed here)."""
+dev/navsim_parity/make_pdm_closed_fixtures.py; numbers only, no NAVSIM needed here)."""
 
 import dataclasses
 import glob

@@ -1,6 +1,6 @@
 """A converter-style v2 scene against the REAL NAVSIM v2.2: a past-only ego history, float64 ego velocities /
 accelerations (``ego_status_dtype``), no ``scene_type`` (tests/fixtures/navsim_v2/converter/, written by
-tools/navsim_parity/v2/make_converter_scene.py; NAVSIM's numbers by make_v2_fixtures.py, whose JSON -> MetricCache
+dev/navsim_parity/v2/make_converter_scene.py; NAVSIM's numbers by make_v2_fixtures.py, whose JSON -> MetricCache
 builder appends the current frame to a past-only history and keeps float64 values as NAVSIM keeps an ``EgoStatus``
 stored in float64). Every discrete metric equal on every candidate, EP / EPDMS within 1e-9, as
 tests/scoring/test_epdms_parity.py for the other v2 scenes."""

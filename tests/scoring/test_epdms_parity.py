@@ -1,4 +1,4 @@
-"""Our NAVSIM v2.2 EPDMS scorer against golden fixtures from the real NAVSIM v2.2 (tools/navsim_parity/v2).
+"""Our NAVSIM v2.2 EPDMS scorer against golden fixtures from the real NAVSIM v2.2 (dev/navsim_parity/v2).
 
 Fixtures: tests/fixtures/navsim_v2/edge/<scene>.npz, made by make_v2_fixtures.py (one ``pdm_score`` call per
 candidate, LogReplayTrafficAgents, human_penalty_filter True; ``u_*`` with the filter off; ``human_*`` the

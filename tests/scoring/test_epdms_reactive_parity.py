@@ -1,4 +1,4 @@
-"""Reactive (IDM traffic) EPDMS against the REAL NAVSIM v2.2 (tools/navsim_parity/v2_reactive).
+"""Reactive (IDM traffic) EPDMS against the REAL NAVSIM v2.2 (dev/navsim_parity/v2_reactive).
 
 Fixtures: tests/fixtures/navsim_v2_reactive/<scene>.npz, made by make_reactive_fixtures.py (one ``pdm_score``
 call per candidate with ``NavsimIDMTrafficAgents`` as navsim_IDM_traffic_agents.yaml configures it,

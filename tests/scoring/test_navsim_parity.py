@@ -1,4 +1,4 @@
-"""Our scorer against golden fixtures produced by the real NAVSIM v1.1 ``pdm_score`` (tools/navsim_parity).
+"""Our scorer against golden fixtures produced by the real NAVSIM v1.1 ``pdm_score`` (dev/navsim_parity).
 
 Discrete metrics must be equal on every candidate; EP and PDMS within 1e-6; raw progress and the
 simulated states (where stored) match too. Where NAVSIM's own value follows the platform's rounding (an object on

@@ -1,7 +1,7 @@
 """NAVSIM v1.1 parity where an object is exactly on the ego's axis (tests/fixtures/navsim/collinear).
 
 Four synthetic lead_braking scenes (lead vehicle in the ego's lane, ego heading along the lane) exported with
-``drivedpo scenes export-json`` and scored by the real NAVSIM v1.1 ``pdm_score`` (tools/navsim_parity/
+``drivedpo scenes export-json`` and scored by the real NAVSIM v1.1 ``pdm_score`` (dev/navsim_parity/
 make_fixtures.py, 32 anchors of a k-means vocabulary at 0.1 s). There the "agent ahead" dot product of nuPlan's
 ``get_agent_relative_angle`` lies within an ulp of 1, so NAVSIM's own TTC follows the platform's rounding (a BLAS
 ddot with fused or with plain multiply-adds): the stored values are one machine's, and the parity check decides
