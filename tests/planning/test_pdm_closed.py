@@ -6,6 +6,7 @@ import glob
 import hashlib
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -24,6 +25,9 @@ from navsim_drivedpo.scoring import ScoringContext, score_candidates
 
 HERE = os.path.dirname(__file__)
 FIX = os.path.join(HERE, "..", "fixtures")
+sys.path.insert(0, os.path.join(HERE, "..", "scoring"))  # tests/scoring/rounding_edges.py
+from rounding_edges import check_against_navsim  # noqa: E402
+
 PDMC = sorted(glob.glob(os.path.join(FIX, "pdm_closed", "*.npz")))
 DISCRETE = ("nc", "dac", "ddc", "ttc", "c")
 MAX_POSITION_ERROR = 0.01  # m, over the 5 s plan (issue 4 acceptance); we actually reach ~1e-15
@@ -86,11 +90,17 @@ def test_scores_with_our_reference_match_navsim(path, runs):
     name = os.path.basename(path)[:-4]
     fx, _, scene, res = runs[name]
     cands = np.load(os.path.join(FIX, "navsim", "candidates_small.npy"))
-    scored = score_candidates(dataclasses.replace(scene, reference=res.trajectory), cands, float(fx["pdms_interval"]))
-    for k in DISCRETE:
-        assert np.array_equal(getattr(scored, k), fx["pdms_" + k]), f"{name}: {k}"
-    for k in ("ep", "score"):
-        assert np.abs(getattr(scored, k) - fx["pdms_" + k]).max() <= 1e-6, f"{name}: {k}"
+    with_ours = dataclasses.replace(scene, reference=res.trajectory)
+    tol = {**{k: 0.0 for k in DISCRETE}, "ep": 1e-6, "score": 1e-6}
+    # equal to NAVSIM where its value does not hinge on the platform's rounding of nuPlan's "agent ahead" dot
+    # product, equal to nuPlan's expression on the running machine where it does (tests/scoring/rounding_edges.py)
+    scored = check_against_navsim(
+        lambda: score_candidates(with_ours, cands, float(fx["pdms_interval"]), return_states=True),
+        {k: fx["pdms_" + k] for k in tol},
+        tol,
+        lambda r: {k: getattr(r, k) for k in tol},
+        name,
+    ).result
     assert abs(scored.reference["progress_raw"] - float(fx["pdms_ref_progress_raw"])) <= 1e-6
 
 
