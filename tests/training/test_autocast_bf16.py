@@ -18,7 +18,6 @@ from navsim_drivedpo.anchors.trajectories import trajectories_from_scenes
 from navsim_drivedpo.model import DriveDPOPolicy, light_config, make_synthetic_vocabulary
 from navsim_drivedpo.model.attention import cpu_autocast_enabled, multihead_attention
 from navsim_drivedpo.scenes.io import list_scene_files, load_scene
-from navsim_drivedpo.synthetic.generator import generate_suite
 
 N_ANCHORS = 32
 #: a tiny light config: every fusion stage has GPT self-attention (the layers that took the fast path)
@@ -59,11 +58,11 @@ class Scores:
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
+def data(tmp_path_factory, synthetic_suite):
     d = tmp_path_factory.mktemp("bf16")
-    generate_suite(str(d / "scenes"), 3, seed=21, progress=False)
-    records = [load_scene(p) for p in list_scene_files(str(d / "scenes"))]
-    human = trajectories_from_scenes(str(d / "scenes")).trajectories
+    scenes = synthetic_suite(3, seed=21)
+    records = [load_scene(p) for p in list_scene_files(scenes)]
+    human = trajectories_from_scenes(scenes).trajectories
     rng = np.random.default_rng(5)
     extra = human[rng.integers(0, len(human), N_ANCHORS - len(human))]
     t = np.arange(1, human.shape[1] + 1)[None, :, None] / human.shape[1]
