@@ -27,6 +27,7 @@ from ..common.vehicle import (
     PACIFICA_WIDTH,
     REAR_AXLE_TO_CENTER,
 )
+from .json_fields import check_value, float_array, get_field, opt_str, str_list
 from .limits import MAX_ACCEL, MAX_COORD, MAX_HEADING, MAX_RADIUS, MAX_SIZE, MAX_SPEED, MAX_TIME_US
 from .map_builder import KNOWN_RAW_LAYERS, RawMapObject, build_drivable_map
 from .metric_scene import NUM_OBS_STEPS, OBJECT_TYPES, REFERENCE_COLUMNS, EgoState, MetricScene
@@ -43,87 +44,11 @@ MAX_JSON_DEPTH = 32
 MAX_STEPS_PER_HALF_SECOND = 1000  # tracked_objects.interval_s >= 0.5 ms
 
 
-def _get(path, d, key, typ, where, lo=None, hi=None, optional=False, default=None):
-    """``d[key]`` checked: present (unless ``optional``), of type ``typ`` (``float``: any JSON number, finite),
-    within ``[lo, hi]`` for numbers; :class:`SceneFormatError` naming ``where + key`` otherwise."""
-    field = f"{where}{key}"
-    if not isinstance(d, dict):
-        raise SceneFormatError(path, where.rstrip(".") or "<root>", f"expected an object, got {_tname(d)}")
-    if key not in d or (optional and d[key] is None):  # an optional field may also be null
-        if optional:
-            return default
-        raise SceneFormatError(path, field, "missing")
-    return _check(path, d[key], field, typ, lo, hi)
-
-
-def _tname(v) -> str:
-    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
-        type(v), type(v).__name__
-    )
-
-
-def _check(path, v, field, typ, lo=None, hi=None):
-    if typ is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise SceneFormatError(path, field, f"expected a number, got {_tname(v)}")
-        try:
-            v = float(v)
-        except OverflowError:
-            raise SceneFormatError(path, field, "number out of range") from None
-        if not math.isfinite(v):
-            raise SceneFormatError(path, field, "non-finite value")
-    elif typ is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise SceneFormatError(path, field, f"expected an integer, got {_tname(v)}")
-    elif typ is str:
-        if not isinstance(v, str):
-            raise SceneFormatError(path, field, f"expected a string, got {_tname(v)}")
-    elif not isinstance(v, typ):
-        want = {dict: "an object", list: "a list"}.get(typ, typ.__name__)
-        raise SceneFormatError(path, field, f"expected {want}, got {_tname(v)}")
-    if lo is not None and v < lo:
-        raise SceneFormatError(path, field, f"{v} is below the minimum {lo}")
-    if hi is not None and v > hi:
-        raise SceneFormatError(path, field, f"{v} is above the maximum {hi}")
-    return v
-
-
-def _str_list(path, v, field) -> List[str]:
-    _check(path, v, field, list)
-    return [_check(path, x, f"{field}[{i}]", str) for i, x in enumerate(v)]
-
-
-def _array(path, value, field, width=None, min_len=1, bounds=None) -> np.ndarray:
-    """A (>= min_len, width) float array of a list of number lists; ``bounds`` = per-column max |value|."""
-    _check(path, value, field, list)
-    for i, row in enumerate(value):
-        if not isinstance(row, list):
-            raise SceneFormatError(path, f"{field}[{i}]", f"expected a list of numbers, got {_tname(row)}")
-        if width is not None and len(row) != width:
-            raise SceneFormatError(path, f"{field}[{i}]", f"expected {width} numbers, got {len(row)}")
-        for j, x in enumerate(row):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise SceneFormatError(path, f"{field}[{i}][{j}]", f"expected a number, got {_tname(x)}")
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise SceneFormatError(path, field, "not a numeric array (rows of different lengths?)") from None
-    if a.ndim != 2 or (width is not None and a.shape[1] != width) or len(a) < min_len:
-        raise SceneFormatError(path, field, f"expected shape (>= {min_len}, {width}), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        raise SceneFormatError(path, f"{field}[{bad[0]}][{bad[1]}]", "non-finite value (NaN/inf)")
-    if bounds is not None:
-        for j, lim in enumerate(bounds):
-            if lim is not None and len(a) and np.abs(a[:, j]).max() > lim:
-                i = int(np.argmax(np.abs(a[:, j])))
-                raise SceneFormatError(path, f"{field}[{i}][{j}]", f"{a[i, j]} is beyond +-{lim}")
-    return a
-
-
 def _polygon(path, p, where) -> np.ndarray:
     """A map polygon's exterior: >= 3 finite points within :data:`MAX_COORD`."""
-    return _array(path, _get(path, p, "exterior", list, where), f"{where}exterior", 2, 3, (MAX_COORD, MAX_COORD))
+    return float_array(
+        path, get_field(path, p, "exterior", list, where), f"{where}exterior", 2, 3, (MAX_COORD, MAX_COORD)
+    )
 
 
 def _check_degenerate(path, raw: List[RawMapObject], fields: List[str], center, radius: float) -> None:
@@ -143,160 +68,53 @@ def _check_degenerate(path, raw: List[RawMapObject], fields: List[str], center, 
 
 
 def _tracked_object(path, o, where):
-    typ = _get(path, o, "type", str, where)
+    typ = get_field(path, o, "type", str, where)
     if typ not in OBJECT_TYPES:
         raise SceneFormatError(path, f"{where}type", f"unknown object type '{typ}'")
-    token = _get(path, o, "token", str, where)
-    x = _get(path, o, "x", float, where, -MAX_COORD, MAX_COORD)
-    y = _get(path, o, "y", float, where, -MAX_COORD, MAX_COORD)
-    heading = _get(path, o, "heading", float, where, -MAX_HEADING, MAX_HEADING)
-    length = _get(path, o, "length", float, where, None, MAX_SIZE)
-    width = _get(path, o, "width", float, where, None, MAX_SIZE)
-    height = _get(path, o, "height", float, where, -MAX_SIZE, MAX_SIZE)
+    token = get_field(path, o, "token", str, where)
+    x = get_field(path, o, "x", float, where, -MAX_COORD, MAX_COORD)
+    y = get_field(path, o, "y", float, where, -MAX_COORD, MAX_COORD)
+    heading = get_field(path, o, "heading", float, where, -MAX_HEADING, MAX_HEADING)
+    length = get_field(path, o, "length", float, where, None, MAX_SIZE)
+    width = get_field(path, o, "width", float, where, None, MAX_SIZE)
+    height = get_field(path, o, "height", float, where, -MAX_SIZE, MAX_SIZE)
     if length <= 0 or width <= 0:
         raise SceneFormatError(path, f"{where}length", "object length and width must be > 0")
-    vx = _get(path, o, "vx", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
-    vy = _get(path, o, "vy", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
+    vx = get_field(path, o, "vx", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
+    vy = get_field(path, o, "vy", float, where, -MAX_SPEED, MAX_SPEED, optional=True, default=0.0)
     h = math.atan2(math.sin(heading), math.cos(heading))  # normalize_angle, as NAVSIM
     return GlobalBox(token, typ, x, y, h, length, width, height, vx, vy)
 
 
-def _opt_str(path, d, key, default: str) -> str:
-    v = _get(path, d, key, str, "", optional=True, default=None)
-    return default if v is None else v
-
-
 def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene:
     """A MetricScene of a parsed pdm-scene/1 document; every type and range is checked before anything is
-    computed (:class:`SceneFormatError` naming the file, the field path and the reason)."""
+    computed (:class:`SceneFormatError` naming the file, the field path and the reason). The sections are read
+    in document order (ego, vehicle, map, route, centerline, tracked objects, traffic lights, reference), so the
+    first bad field reported is the same whatever the section parsers' layout."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise SceneFormatError(
             path, "format", f"expected '{FORMAT}', got {d.get('format') if isinstance(d, dict) else type(d).__name__!r}"
         )
-    name = _get(path, d, "name", str, "")
-    token = _opt_str(path, d, "token", name)
-    log_name = _opt_str(path, d, "log_name", name)
-    family = _opt_str(path, d, "family", "")
-    description = _opt_str(path, d, "description", "")
-    ref_origin = _get(path, d, "reference_origin", str, "", optional=True, default=None)
-    ego = _get(path, d, "ego", dict, "")
-    time_us = _get(path, ego, "time_us", int, "ego.", 0, MAX_TIME_US)
-    ra = _get(path, ego, "rear_axle", dict, "ego.")
-    rear = np.array(
-        [
-            _get(path, ra, "x", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
-            _get(path, ra, "y", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
-            _get(path, ra, "heading", float, "ego.rear_axle.", -MAX_HEADING, MAX_HEADING),
-        ]
+    name = get_field(path, d, "name", str, "")
+    token = opt_str(path, d, "token", name)
+    log_name = opt_str(path, d, "log_name", name)
+    family = opt_str(path, d, "family", "")
+    description = opt_str(path, d, "description", "")
+    ref_origin = get_field(path, d, "reference_origin", str, "", optional=True, default=None)
+    time_us, rear, v, a = _parse_ego(path, d)
+    _check_vehicle(path, d)
+    radius, raw, raw_fields = _parse_map(path, d)
+    route = get_field(path, d, "route", dict, "")
+    lane_ids = str_list(path, get_field(path, route, "lane_ids", list, "route."), "route.lane_ids")
+    rb_ids = str_list(
+        path, get_field(path, route, "roadblock_ids", list, "route.", optional=True, default=[]), "route.roadblock_ids"
     )
-    vel = _get(path, ego, "velocity", dict, "ego.")
-    acc = _get(path, ego, "acceleration", dict, "ego.")
-    # float32 values as NAVSIM's EgoStatus of a log frame; kept as given with navsim_v2.ego_status_dtype "float64"
-    from .v2_block import ego_status_dtype_of
-
-    ego_dt = np.float32 if ego_status_dtype_of(d.get("navsim_v2"), path) == "float32" else np.float64
-    v = np.array(
-        [_get(path, vel, k, float, "ego.velocity.", -MAX_SPEED, MAX_SPEED) for k in ("x", "y")], dtype=ego_dt
-    ).astype(np.float64)
-    a = np.array(
-        [_get(path, acc, k, float, "ego.acceleration.", -MAX_ACCEL, MAX_ACCEL) for k in ("x", "y")], dtype=ego_dt
-    ).astype(np.float64)
-    for k in ("tire_steering_angle", "angular_velocity", "angular_acceleration", "tire_steering_rate"):
-        _get(path, ego, k, float, "ego.", optional=True)
-    veh = _get(path, d, "vehicle", dict, "", optional=True)
-    if veh is not None:
-        expect = {
-            "width": PACIFICA_WIDTH,
-            "front_length": PACIFICA_FRONT_LENGTH,
-            "rear_length": PACIFICA_REAR_LENGTH,
-            "wheel_base": PACIFICA_WHEEL_BASE,
-        }
-        for k, val in expect.items():
-            got = _get(path, veh, k, float, "vehicle.", optional=True)
-            if got is not None and abs(got - val) > 1e-9:
-                warnings.warn(
-                    f"{path}: vehicle.{k} = {veh[k]} differs from the Pacifica value {val}; "
-                    "NAVSIM v1.1 always scores with the Pacifica, and so does this scorer"
-                )
-    mp = _get(path, d, "map", dict, "")
-    radius = _get(path, mp, "radius", float, "map.", 0.0, MAX_RADIUS)
-    if radius <= 0:
-        raise SceneFormatError(path, "map.radius", f"must be > 0, got {radius}")
-    raw: List[RawMapObject] = []
-    raw_fields: List[str] = []
-    for i, p in enumerate(_get(path, mp, "polygons", list, "map.")):
-        where = f"map.polygons[{i}]."
-        layer = _get(path, p, "layer", str, where)
-        if layer not in KNOWN_RAW_LAYERS:
-            continue  # other SemanticMapLayer names are accepted and ignored, like NAVSIM
-        ptoken = _get(path, p, "token", str, where)
-        rb = _get(path, p, "roadblock_id", str, where, optional=True, default="")
-        raw.append(RawMapObject(ptoken, layer, _polygon(path, p, where), rb))
-        raw_fields.append(f"{where}exterior")
-    route = _get(path, d, "route", dict, "")
-    lane_ids = _str_list(path, _get(path, route, "lane_ids", list, "route."), "route.lane_ids")
-    rb_ids = _str_list(
-        path, _get(path, route, "roadblock_ids", list, "route.", optional=True, default=[]), "route.roadblock_ids"
+    centerline = float_array(
+        path, get_field(path, d, "centerline", list, ""), "centerline", 3, 2, (MAX_COORD, MAX_COORD, MAX_HEADING)
     )
-    centerline = _array(
-        path, _get(path, d, "centerline", list, ""), "centerline", 3, 2, (MAX_COORD, MAX_COORD, MAX_HEADING)
-    )
-    tob = _get(path, d, "tracked_objects", dict, "")
-    interval = _get(path, tob, "interval_s", float, "tracked_objects.")
-    if not (0.5 / MAX_STEPS_PER_HALF_SECOND <= interval <= 0.5):
-        raise SceneFormatError(
-            path, "tracked_objects.interval_s", f"{interval} s: must be in [{0.5 / MAX_STEPS_PER_HALF_SECOND}, 0.5] s"
-        )
-    step = 0.5 / interval
-    if abs(step - round(step)) > 1e-9:
-        raise SceneFormatError(path, "tracked_objects.interval_s", f"{interval} s does not divide 0.5 s")
-    step = int(round(step))
-    frames = _get(path, tob, "frames", list, "tracked_objects.")
-    need = 10 * step + 1
-    if len(frames) < need:
-        raise SceneFormatError(
-            path, "tracked_objects.frames", f"{len(frames)} frames at {interval} s; the 5 s observation needs {need}"
-        )
-    parsed = []
-    for f, frame in enumerate(frames):  # every frame is checked; only those at 0, 0.5, ..., 5.0 s are used
-        _check(path, frame, f"tracked_objects.frames[{f}]", list)
-        parsed.append([_tracked_object(path, o, f"tracked_objects.frames[{f}][{k}].") for k, o in enumerate(frame)])
-    sel = [parsed[j * step] for j in range(11)]
-    tl = _get(path, d, "traffic_lights", dict, "", optional=True, default={})
-    tl_int = _get(path, tl, "interval_s", float, "traffic_lights.", optional=True, default=0.1)
-    # one list per 10 Hz step (0.1 s) or per 2 Hz step (0.5 s, NAVSIM's native rate: held for the 5 steps of its
-    # half second, as the v2 scorer reads lights at 5 * floor(t / 5)); any other rate is refused, never misread
-    hold = next((h for h, rate in ((1, 0.1), (5, 0.5)) if abs(tl_int - rate) < 1e-9), None)
-    if hold is None:
-        raise SceneFormatError(
-            path,
-            "traffic_lights.interval_s",
-            f"{tl_int} s: must be 0.1 (one list per 10 Hz step) or 0.5 (one per 2 Hz step, held for its half second)",
-        )
-    red = _get(path, tl, "red_lane_connector_ids", list, "traffic_lights.", optional=True, default=None) or []
-    red = [_str_list(path, x, f"traffic_lights.red_lane_connector_ids[{k}]") for k, x in enumerate(red)]
-    red_steps = [list(red[k // hold]) if k // hold < len(red) else [] for k in range(NUM_OBS_STEPS)]
-    rt = _get(path, d, "reference_trajectory", dict, "")
-    r_int = _get(path, rt, "interval_s", float, "reference_trajectory.")
-    if abs(r_int - 0.1) > 1e-12:
-        raise SceneFormatError(
-            path, "reference_trajectory.interval_s", f"expected 0.1 s (PDM-Closed at 10 Hz), got {r_int}"
-        )
-    cols = _str_list(path, _get(path, rt, "columns", list, "reference_trajectory."), "reference_trajectory.columns")
-    if len(set(cols)) != len(cols):
-        raise SceneFormatError(path, "reference_trajectory.columns", f"duplicate column names in {cols}")
-    for c in ("x", "y", "heading"):
-        if c not in cols:
-            raise SceneFormatError(path, "reference_trajectory.columns", f"missing column '{c}'")
-    col_bounds = {"x": MAX_COORD, "y": MAX_COORD, "heading": MAX_HEADING, "vx": MAX_SPEED, "vy": MAX_SPEED}
-    states = _array(
-        path,
-        _get(path, rt, "states", list, "reference_trajectory."),
-        "reference_trajectory.states",
-        len(cols),
-        41,
-        [col_bounds.get(c, MAX_ACCEL) for c in cols],
-    )
+    sel = _parse_tracked_objects(path, d)
+    red_steps = _parse_red_lights(path, d)
+    cols, states = _parse_reference(path, d)
     center = rear[:2] + REAR_AXLE_TO_CENTER * np.array([math.cos(rear[2]), math.sin(rear[2])])
     _check_degenerate(path, raw, raw_fields, center, radius)
     # -- everything is checked: compute
@@ -330,6 +148,147 @@ def scene_from_json_dict(d: Dict[str, Any], path: str = "<json>") -> MetricScene
         extra={"human_from": "reference", "description": description, "source": "pdm-scene/1"},
         v2=v2,
     )
+
+
+def _parse_ego(path, d) -> tuple:
+    """``(time_us, rear_axle (3,) [m, m, rad], velocity (2,) [m/s], acceleration (2,) [m/s^2])`` of the ``ego``
+    block, in the global frame."""
+    ego = get_field(path, d, "ego", dict, "")
+    time_us = get_field(path, ego, "time_us", int, "ego.", 0, MAX_TIME_US)
+    ra = get_field(path, ego, "rear_axle", dict, "ego.")
+    rear = np.array(
+        [
+            get_field(path, ra, "x", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
+            get_field(path, ra, "y", float, "ego.rear_axle.", -MAX_COORD, MAX_COORD),
+            get_field(path, ra, "heading", float, "ego.rear_axle.", -MAX_HEADING, MAX_HEADING),
+        ]
+    )
+    vel = get_field(path, ego, "velocity", dict, "ego.")
+    acc = get_field(path, ego, "acceleration", dict, "ego.")
+    # float32 values as NAVSIM's EgoStatus of a log frame; kept as given with navsim_v2.ego_status_dtype "float64"
+    from .v2_block import ego_status_dtype_of
+
+    ego_dt = np.float32 if ego_status_dtype_of(d.get("navsim_v2"), path) == "float32" else np.float64
+    v = np.array(
+        [get_field(path, vel, k, float, "ego.velocity.", -MAX_SPEED, MAX_SPEED) for k in ("x", "y")], dtype=ego_dt
+    ).astype(np.float64)
+    a = np.array(
+        [get_field(path, acc, k, float, "ego.acceleration.", -MAX_ACCEL, MAX_ACCEL) for k in ("x", "y")], dtype=ego_dt
+    ).astype(np.float64)
+    for k in ("tire_steering_angle", "angular_velocity", "angular_acceleration", "tire_steering_rate"):
+        get_field(path, ego, k, float, "ego.", optional=True)
+    return time_us, rear, v, a
+
+
+def _check_vehicle(path, d) -> None:
+    """The optional ``vehicle`` block: its dimensions are checked and, where they differ from the Pacifica's,
+    warned about (scoring always uses the Pacifica, like NAVSIM v1.1)."""
+    veh = get_field(path, d, "vehicle", dict, "", optional=True)
+    if veh is None:
+        return
+    expect = {
+        "width": PACIFICA_WIDTH,
+        "front_length": PACIFICA_FRONT_LENGTH,
+        "rear_length": PACIFICA_REAR_LENGTH,
+        "wheel_base": PACIFICA_WHEEL_BASE,
+    }
+    for k, val in expect.items():
+        got = get_field(path, veh, k, float, "vehicle.", optional=True)
+        if got is not None and abs(got - val) > 1e-9:
+            warnings.warn(
+                f"{path}: vehicle.{k} = {veh[k]} differs from the Pacifica value {val}; "
+                "NAVSIM v1.1 always scores with the Pacifica, and so does this scorer"
+            )
+
+
+def _parse_map(path, d) -> tuple:
+    """``(radius [m], raw map objects of the known layers, their field paths)`` of the ``map`` block."""
+    mp = get_field(path, d, "map", dict, "")
+    radius = get_field(path, mp, "radius", float, "map.", 0.0, MAX_RADIUS)
+    if radius <= 0:
+        raise SceneFormatError(path, "map.radius", f"must be > 0, got {radius}")
+    raw: List[RawMapObject] = []
+    raw_fields: List[str] = []
+    for i, p in enumerate(get_field(path, mp, "polygons", list, "map.")):
+        where = f"map.polygons[{i}]."
+        layer = get_field(path, p, "layer", str, where)
+        if layer not in KNOWN_RAW_LAYERS:
+            continue  # other SemanticMapLayer names are accepted and ignored, like NAVSIM
+        ptoken = get_field(path, p, "token", str, where)
+        rb = get_field(path, p, "roadblock_id", str, where, optional=True, default="")
+        raw.append(RawMapObject(ptoken, layer, _polygon(path, p, where), rb))
+        raw_fields.append(f"{where}exterior")
+    return radius, raw, raw_fields
+
+
+def _parse_tracked_objects(path, d) -> list:
+    """The tracked objects of the 11 observation steps (0, 0.5, ..., 5.0 s) of the ``tracked_objects`` block;
+    every frame is checked, whatever its interval."""
+    tob = get_field(path, d, "tracked_objects", dict, "")
+    interval = get_field(path, tob, "interval_s", float, "tracked_objects.")
+    if not (0.5 / MAX_STEPS_PER_HALF_SECOND <= interval <= 0.5):
+        raise SceneFormatError(
+            path, "tracked_objects.interval_s", f"{interval} s: must be in [{0.5 / MAX_STEPS_PER_HALF_SECOND}, 0.5] s"
+        )
+    step = 0.5 / interval
+    if abs(step - round(step)) > 1e-9:
+        raise SceneFormatError(path, "tracked_objects.interval_s", f"{interval} s does not divide 0.5 s")
+    step = int(round(step))
+    frames = get_field(path, tob, "frames", list, "tracked_objects.")
+    need = 10 * step + 1
+    if len(frames) < need:
+        raise SceneFormatError(
+            path, "tracked_objects.frames", f"{len(frames)} frames at {interval} s; the 5 s observation needs {need}"
+        )
+    parsed = []
+    for f, frame in enumerate(frames):  # every frame is checked; only those at 0, 0.5, ..., 5.0 s are used
+        check_value(path, frame, f"tracked_objects.frames[{f}]", list)
+        parsed.append([_tracked_object(path, o, f"tracked_objects.frames[{f}][{k}].") for k, o in enumerate(frame)])
+    return [parsed[j * step] for j in range(11)]
+
+
+def _parse_red_lights(path, d) -> List[List[str]]:
+    """The red lane connectors of each of the :data:`NUM_OBS_STEPS` 10 Hz steps (optional ``traffic_lights``)."""
+    tl = get_field(path, d, "traffic_lights", dict, "", optional=True, default={})
+    tl_int = get_field(path, tl, "interval_s", float, "traffic_lights.", optional=True, default=0.1)
+    # one list per 10 Hz step (0.1 s) or per 2 Hz step (0.5 s, NAVSIM's native rate: held for the 5 steps of its
+    # half second, as the v2 scorer reads lights at 5 * floor(t / 5)); any other rate is refused, never misread
+    hold = next((h for h, rate in ((1, 0.1), (5, 0.5)) if abs(tl_int - rate) < 1e-9), None)
+    if hold is None:
+        raise SceneFormatError(
+            path,
+            "traffic_lights.interval_s",
+            f"{tl_int} s: must be 0.1 (one list per 10 Hz step) or 0.5 (one per 2 Hz step, held for its half second)",
+        )
+    red = get_field(path, tl, "red_lane_connector_ids", list, "traffic_lights.", optional=True, default=None) or []
+    red = [str_list(path, x, f"traffic_lights.red_lane_connector_ids[{k}]") for k, x in enumerate(red)]
+    return [list(red[k // hold]) if k // hold < len(red) else [] for k in range(NUM_OBS_STEPS)]
+
+
+def _parse_reference(path, d) -> tuple:
+    """``(column names, states (T, len(columns)))`` of the ``reference_trajectory`` block (10 Hz, T >= 41)."""
+    rt = get_field(path, d, "reference_trajectory", dict, "")
+    r_int = get_field(path, rt, "interval_s", float, "reference_trajectory.")
+    if abs(r_int - 0.1) > 1e-12:
+        raise SceneFormatError(
+            path, "reference_trajectory.interval_s", f"expected 0.1 s (PDM-Closed at 10 Hz), got {r_int}"
+        )
+    cols = str_list(path, get_field(path, rt, "columns", list, "reference_trajectory."), "reference_trajectory.columns")
+    if len(set(cols)) != len(cols):
+        raise SceneFormatError(path, "reference_trajectory.columns", f"duplicate column names in {cols}")
+    for c in ("x", "y", "heading"):
+        if c not in cols:
+            raise SceneFormatError(path, "reference_trajectory.columns", f"missing column '{c}'")
+    col_bounds = {"x": MAX_COORD, "y": MAX_COORD, "heading": MAX_HEADING, "vx": MAX_SPEED, "vy": MAX_SPEED}
+    states = float_array(
+        path,
+        get_field(path, rt, "states", list, "reference_trajectory."),
+        "reference_trajectory.states",
+        len(cols),
+        41,
+        [col_bounds.get(c, MAX_ACCEL) for c in cols],
+    )
+    return cols, states
 
 
 def _reference_as_human(ref: np.ndarray, rear: np.ndarray) -> np.ndarray:
@@ -381,40 +340,7 @@ def scene_to_json_dict(m: MetricScene, lane_graph: Any = None) -> Dict[str, Any]
     ``lane_graph`` (scenes/lane_graph.py ``LaneGraph``, optional) becomes the top-level ``lane_graph`` block; its
     polygons the radius-filtered map lacks are appended to ``map.polygons`` (``lane_graph_map_polygons``), where
     the importer's drivable map leaves them out again."""
-    polys = []
-    for tok, layer, rb, ext in zip(m.map.tokens, m.map.layers, m.map.roadblock_ids, m.map.exteriors):
-        e = {"token": tok, "layer": layer, "exterior": np.asarray(ext).tolist()}
-        if rb:
-            e["roadblock_id"] = rb
-        polys.append(e)
-    # lanes / lane connectors need their parents in the JSON for the importer to keep them
-    parents = {}
-    for tok, layer, rb, ext in zip(m.map.tokens, m.map.layers, m.map.roadblock_ids, m.map.exteriors):
-        if layer == "LANE_CONNECTOR" and rb and rb not in parents:
-            parents[rb] = ext
-    for rb, ext in parents.items():
-        polys.append({"token": rb, "layer": "ROADBLOCK_CONNECTOR", "exterior": np.asarray(ext).tolist()})
-    frames = []
-    for t in range(NUM_OBS_STEPS):
-        fr = []
-        for i, tok in enumerate(m.objects.tokens):
-            if m.objects.present[i, t]:
-                x, y, h = m.objects.poses[i, t]
-                fr.append(
-                    {
-                        "token": tok,
-                        "type": m.objects.types[i],
-                        "x": float(x),
-                        "y": float(y),
-                        "heading": float(h),
-                        "length": float(m.objects.sizes[i, 0]),
-                        "width": float(m.objects.sizes[i, 1]),
-                        "height": float(m.objects.sizes[i, 2]),
-                        "vx": float(m.objects.velocities[i, t, 0]),
-                        "vy": float(m.objects.velocities[i, t, 1]),
-                    }
-                )
-        frames.append(fr)
+    polys = _map_polygons_json(m)
     out = {
         "format": FORMAT,
         "name": m.token,
@@ -444,7 +370,7 @@ def scene_to_json_dict(m: MetricScene, lane_graph: Any = None) -> Dict[str, Any]
         "route": {"roadblock_ids": list(m.route_roadblock_ids), "lane_ids": list(m.route_lane_ids)},
         "centerline": np.asarray(m.centerline).tolist(),
         "traffic_lights": {"interval_s": 0.1, "red_lane_connector_ids": [list(x) for x in m.red_light_lane_connectors]},
-        "tracked_objects": {"interval_s": 0.1, "frames": frames},
+        "tracked_objects": {"interval_s": 0.1, "frames": _object_frames_json(m)},
         "reference_trajectory": {
             "interval_s": 0.1,
             "columns": list(REFERENCE_COLUMNS),
@@ -461,6 +387,51 @@ def scene_to_json_dict(m: MetricScene, lane_graph: Any = None) -> Dict[str, Any]
         polys.extend(lane_graph_map_polygons(lane_graph, polys))
         out[LANE_GRAPH_KEY] = lane_graph_to_json(lane_graph)
     return out
+
+
+def _map_polygons_json(m: MetricScene) -> List[Dict[str, Any]]:
+    """``map.polygons`` of the export: the map's polygons, then the parent roadblock connector of each lane
+    connector (the importer keeps a lane connector only with its parent), as the connector's own ring."""
+    polys = []
+    for tok, layer, rb, ext in zip(m.map.tokens, m.map.layers, m.map.roadblock_ids, m.map.exteriors):
+        e = {"token": tok, "layer": layer, "exterior": np.asarray(ext).tolist()}
+        if rb:
+            e["roadblock_id"] = rb
+        polys.append(e)
+    parents = {}
+    for tok, layer, rb, ext in zip(m.map.tokens, m.map.layers, m.map.roadblock_ids, m.map.exteriors):
+        if layer == "LANE_CONNECTOR" and rb and rb not in parents:
+            parents[rb] = ext
+    for rb, ext in parents.items():
+        polys.append({"token": rb, "layer": "ROADBLOCK_CONNECTOR", "exterior": np.asarray(ext).tolist()})
+    return polys
+
+
+def _object_frames_json(m: MetricScene) -> List[List[Dict[str, Any]]]:
+    """``tracked_objects.frames``: per 10 Hz observation step, the objects present (global pose [m, rad], box
+    size [m], velocity [m/s])."""
+    frames = []
+    for t in range(NUM_OBS_STEPS):
+        fr = []
+        for i, tok in enumerate(m.objects.tokens):
+            if m.objects.present[i, t]:
+                x, y, h = m.objects.poses[i, t]
+                fr.append(
+                    {
+                        "token": tok,
+                        "type": m.objects.types[i],
+                        "x": float(x),
+                        "y": float(y),
+                        "heading": float(h),
+                        "length": float(m.objects.sizes[i, 0]),
+                        "width": float(m.objects.sizes[i, 1]),
+                        "height": float(m.objects.sizes[i, 2]),
+                        "vx": float(m.objects.velocities[i, t, 0]),
+                        "vy": float(m.objects.velocities[i, t, 1]),
+                    }
+                )
+        frames.append(fr)
+    return frames
 
 
 def load_metric_scene(path: str) -> MetricScene:
