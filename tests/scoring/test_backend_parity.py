@@ -1,7 +1,8 @@
 """The compiled backend (numba kernels) against the numpy reference path, on every JSON fixture scene, on
 synthetic scenes and on random anchor sets: simulated states within 1e-9, every discrete metric equal, EP,
-PDMS and raw progress within 1e-9; and the kernels one by one on adversarial inputs (points on polygon
-boundaries and polyline vertices, touching boxes)."""
+PDMS and raw progress within 1e-9 (1e-3 for anchors that turn in place, see TURNING_IN_PLACE_TOL); and the
+kernels one by one on adversarial inputs (points on polygon boundaries and polyline vertices, touching
+boxes)."""
 
 import glob
 import os
@@ -21,6 +22,24 @@ from navsim_drivedpo.simulation.trajectory_interpolation import candidates_to_gl
 HERE = os.path.dirname(__file__)
 SCENES = sorted(glob.glob(os.path.join(HERE, "..", "fixtures", "scenes_json", "*.json")))
 DISCRETE = ("nc", "dac", "ddc", "ttc", "c")
+TOL = 1e-9
+# Anchors that turn in place (no displacement, the heading changes) are ill-conditioned in NAVSIM's tracker itself:
+# their reference poses all sit on the start pose up to the rounding of the footprint round trip, so the fitted
+# velocity profile is that rounding noise (|v| ~ 1e-15 m/s near the map origin) and the curvature profile fitted
+# through it (heading change / (v dt), regularised) depends on the last bits of every pose's cos / sin. The numpy
+# path takes numpy's vectorized sin / cos, the kernels the C library's; where the two differ by an ulp (numpy
+# 1.23.4's AVX-512 build: on about half of all arguments; numpy 2.x: nowhere measured), such an anchor's curvature
+# differs by up to ~1e-6 1/m and its simulated states drift apart by up to 4.2e-5 (raw progress 8.0e-6 m, EP
+# 1.1e-7, PDMS 4.4e-8, measured on the fixture scenes). Their continuous values (states, raw progress, EP, PDMS)
+# are compared within this tolerance, their discrete metrics exactly; every other candidate within TOL. The
+# kernels themselves are held to TOL on such anchors where both backends get the same reference poses
+# (test_simulation_kernel_agrees_with_stopping_and_saturated_steering). docs/pdms.md §14.
+TURNING_IN_PLACE_TOL = 1e-3
+
+
+def turning_in_place(cands: np.ndarray) -> np.ndarray:
+    """(N,) mask of the (N, T, 3) ego-frame anchors with no displacement at all and a changing heading."""
+    return np.all(cands[..., :2] == 0.0, axis=(1, 2)) & (np.ptp(cands[..., 2], axis=1) > 0.0)
 
 
 def random_anchors(n: int, seed: int) -> np.ndarray:
@@ -39,24 +58,29 @@ def random_anchors(n: int, seed: int) -> np.ndarray:
     return np.stack([x, y, h], axis=-1)
 
 
-def _compare(a, b, label):
+def _compare(a, b, label, loose=None):
+    """Discrete metrics equal on every candidate; continuous values within TOL, within TURNING_IN_PLACE_TOL on
+    the candidates of the (N,) mask ``loose``."""
     for k in DISCRETE:
         bad = np.flatnonzero(getattr(a, k) != getattr(b, k))
         assert len(bad) == 0, f"{label}: {k} differs on {len(bad)} candidates, e.g. #{bad[0]}"
+    tol = np.where(np.zeros(len(a.score), bool) if loose is None else loose, TURNING_IN_PLACE_TOL, TOL)
     for k in ("ep", "score", "progress_raw"):
-        d = np.abs(getattr(a, k) - getattr(b, k))
-        assert d.max() <= 1e-9, f"{label}: |d{k}| {d.max()} at #{int(d.argmax())}"
+        excess = np.abs(getattr(a, k) - getattr(b, k)) - tol
+        i = int(excess.argmax())
+        assert excess[i] <= 0.0, f"{label}: |d{k}| {excess[i] + tol[i]} at #{i} (tolerance {tol[i]})"
     for k in ("nc", "dac", "progress_raw", "ttc", "c", "ddc"):
-        assert abs(a.reference[k] - b.reference[k]) <= 1e-9, f"{label}: reference {k}"
+        assert abs(a.reference[k] - b.reference[k]) <= TOL, f"{label}: reference {k}"
     if a.states is not None:
-        d = np.abs(a.states - b.states)
-        assert d.max() <= 1e-9, f"{label}: states differ by {d.max()}"
+        excess = np.abs(a.states - b.states).reshape(len(tol), -1).max(axis=1) - tol
+        i = int(excess.argmax())
+        assert excess[i] <= 0.0, f"{label}: states differ by {excess[i] + tol[i]} at #{i} (tolerance {tol[i]})"
 
 
 def _both(scene, cands, interval, label):
     a = score_candidates(scene, cands, interval, return_states=True, backend="numpy")
     b = score_candidates(scene, cands, interval, return_states=True, backend="numba")
-    _compare(a, b, label)
+    _compare(a, b, label, turning_in_place(cands))
     return a
 
 
@@ -65,7 +89,9 @@ def _both(scene, cands, interval, label):
 def test_random_anchor_sets_agree(path):
     scene = load_scene_json(path)
     seed = sum(map(ord, os.path.basename(path)))
-    a = _both(scene, random_anchors(1500, seed), 0.1, os.path.basename(path))
+    anchors = random_anchors(1500, seed)
+    assert turning_in_place(anchors).sum() == 150  # the standing tenth only: the rest is held to TOL
+    a = _both(scene, anchors, 0.1, os.path.basename(path))
     # the anchors exercise the metrics both ways on most scenes (not a tautology of all-ones results)
     assert len(np.unique(a.score)) > 2
 
