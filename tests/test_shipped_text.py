@@ -1,10 +1,10 @@
 """Shipped text names no machine and no absolute path of one (docs/architecture.md: docs are references).
 
 Shipped = what a user reads or installs: the package (``navsim_drivedpo/``, ``hydra_plugins/``: code, docstrings and
-package data), the reference docs (``docs/*.md``; the dated reports under ``docs/reports/`` may say what they were
-measured on), ``README.md`` and ``agent_configs/``. None of them may contain an absolute workplace path
-(``/work/...``) or speak of "this session", "this machine" or "the 2-core machine": a reference states the
-behaviour, and measured figures live in a report.
+package data), the runnable examples (``examples/``), the reference docs (``docs/*.md``; the dated reports under
+``docs/reports/`` may say what they were measured on), ``README.md`` and ``agent_configs/``. None of them may
+contain an absolute workplace path (``/work/...``) or speak of "this session", "this machine" or "the 2-core
+machine": a reference states the behaviour, and measured figures live in a report.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ PACKAGE_SUFFIXES = {".py", ".md", ".rst", ".txt", ".yaml", ".yml", ".toml", ".cf
 def shipped_files(root: pathlib.Path = ROOT) -> List[pathlib.Path]:
     """Every shipped text file under ``root``, sorted (missing folders are skipped)."""
     files = set()
-    for package in ("navsim_drivedpo", "hydra_plugins"):
+    for package in ("navsim_drivedpo", "hydra_plugins", "examples"):
         base = root / package
         if base.is_dir():
             files.update(
