@@ -88,7 +88,7 @@ def _cmd_scores(a) -> int:
 
 def _wrap(fn):
     def run(a) -> int:
-        from ..viz._mpl import MatplotlibMissing
+        from ..viz import MatplotlibMissing
 
         try:
             return fn(a)
