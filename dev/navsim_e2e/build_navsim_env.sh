@@ -65,9 +65,13 @@ EOF
 cd "$ROOT"
 rc=0
 echo "navsim-env: suite with NAVSIM installed (stand-ins)"
+start=$(date +%s)
 env -u DRIVEDPO_NAVSIM_ROOT -u DRIVEDPO_NUPLAN_ROOT -u DRIVEDPO_NO_NAVSIM \
     "$PY" -m pytest tests -p no:cacheprovider ${PYTEST_ARGS:-} || rc=1
+echo "navsim-env: suite with NAVSIM installed: $(($(date +%s) - start)) s"
 echo "navsim-env: suite with DRIVEDPO_NAVSIM_ROOT / DRIVEDPO_NUPLAN_ROOT (the real NAVSIM classes)"
+start=$(date +%s)
 env -u DRIVEDPO_NO_NAVSIM DRIVEDPO_NAVSIM_ROOT="$NAVSIM_SRC" DRIVEDPO_NUPLAN_ROOT="$NUPLAN_SRC" \
     "$PY" -m pytest tests -p no:cacheprovider ${PYTEST_ARGS:-} || rc=1
+echo "navsim-env: suite with the NAVSIM roots: $(($(date +%s) - start)) s"
 exit $rc
