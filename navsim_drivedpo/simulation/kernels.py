@@ -3,9 +3,10 @@ LQR tracker's profile fit and the fused 40-step loop (LQR command + kinematic bi
 
 Each kernel repeats the numpy path's operations in the same order (no fast-math, no contraction), so the
 results are the numpy path's except where a libm function differs from numpy's own SIMD implementation
-(``tan`` and ``atan2`` on AVX-512 builds of numpy: at most an ulp, the same spread as numpy across CPUs) and
-the two ulp-level shortcuts of :func:`simulate_boxes` (angle wraps skipped below 1.5 rad, the box's lateral
-axis from the heading's own sine and cosine).
+(``tan`` and ``atan2`` on AVX-512 builds of numpy, ``sin`` and ``cos`` too in numpy 1.23: at most an ulp, the
+same spread as numpy across CPUs) and the two ulp-level shortcuts of :func:`simulate_boxes` (angle wraps
+skipped below 1.5 rad, the box's lateral axis from the heading's own sine and cosine). A reference that turns
+in place amplifies such an ulp (docs/pdms.md §14).
 The profile fit's matrix products stay in numpy (BLAS). Compiled on first use and cached on disk
 (``cache=True``).
 """
