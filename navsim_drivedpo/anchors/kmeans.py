@@ -199,16 +199,8 @@ def kmeans(
     n_reseeded = 0
     for it in range(int(max_iter)):
         n_iter = it + 1
-        counts = np.bincount(labels, minlength=k)
-        sums = np.stack([np.bincount(labels, weights=X64[:, j], minlength=k) for j in range(dim)], axis=1)
-        new = centers.copy()
-        filled = counts > 0
-        new[filled] = sums[filled] / counts[filled, None]
-        empty = np.flatnonzero(~filled)
-        if len(empty):
-            order = np.lexsort((np.arange(m), -dist.astype(np.float64)))  # farthest first, ties by index
-            new[empty] = X64[order[: len(empty)]]
-            n_reseeded += len(empty)
+        new, empty = _update_centers(X64, labels, dist, centers)
+        n_reseeded += len(empty)
         shift = float(((new - centers) ** 2).sum())
         centers = new
         new_labels, dist = assign(X32, centers, x_sq=x_sq, chunk_elems=chunk_elems)
@@ -231,3 +223,20 @@ def kmeans(
         n_reseeded=n_reseeded,
         n_local_trials=trials,
     )
+
+
+def _update_centers(X64: np.ndarray, labels: np.ndarray, dist: np.ndarray, centers: np.ndarray) -> tuple:
+    """One Lloyd update: ``(new centres (k, D) float64, indices of the empty clusters)``; each centre is the
+    mean of its rows, an empty cluster is reseeded at the rows farthest from their centres (ties by index)."""
+    k, dim = centers.shape
+    m = X64.shape[0]
+    counts = np.bincount(labels, minlength=k)
+    sums = np.stack([np.bincount(labels, weights=X64[:, j], minlength=k) for j in range(dim)], axis=1)
+    new = centers.copy()
+    filled = counts > 0
+    new[filled] = sums[filled] / counts[filled, None]
+    empty = np.flatnonzero(~filled)
+    if len(empty):
+        order = np.lexsort((np.arange(m), -dist.astype(np.float64)))  # farthest first, ties by index
+        new[empty] = X64[order[: len(empty)]]
+    return new, empty
