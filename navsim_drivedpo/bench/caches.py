@@ -3,7 +3,9 @@
 >>> bench_build("demo_output/scenes", "../shared/data/navtrain_vocab_8192.npy", workers=2)
 >>> bench_cache("../shared/data/navtrain_vocab_8192.npy", scenes=12)   # ``drivedpo bench cache``
 
-``score_fn`` defaults to our PDM scorer; pass ``"navsim_drivedpo.caches.testing:fake_score_candidates"`` to
+``score_fn``: the scorer object the build scores with (``scoring.scorer.Scorer``; None: the builder's default,
+our v1.1 ``PDM_SCORER``; the build reads its ``version`` and ``metric_set``), or what
+``caches.builder.resolve_scorer`` accepts: pass ``"navsim_drivedpo.caches.testing:fake_score_candidates"`` to
 measure the cache machinery alone (scene loading, packing, writing) with the FAKE scorer.
 """
 

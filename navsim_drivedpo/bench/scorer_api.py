@@ -5,7 +5,11 @@ Per scene and metric set: the context (``SceneScorer(...)``, map raster included
 call); cold: a fresh interpreter (numba's kernels cached on disk) imports the package, builds the context and
 scores 64 candidates twice: the first call's extra time over the second is the cold-start cost. With ``navsim``
 (a NAVSIM v1.1 checkout, ``navsim_timing`` its timing script, ``navsim_python`` an interpreter that imports it)
-NAVSIM's per-candidate ``pdm_score`` is timed on the first scene in the same run and the ratio printed.
+NAVSIM v1.1's per-candidate ``pdm_score`` is timed on the first scene in the same run and the ratio to the v1.1
+scorer's per-candidate time at the largest size printed; with ``navsim_v2`` (a NAVSIM v2.2 checkout, the same
+interpreter and nuPlan) NAVSIM v2.2's EPDMS ``pdm_score`` likewise against the v2 scorer (the scene needs its
+``navsim_v2`` block). The scorers are objects (``scoring.scorer.Scorer``; default ``PDM_SCORER`` and
+``EPDM_SCORER``); each row is labelled with its ``metric_set`` and ``version``.
 Targets: context <= 20 ms, 64 <= 5 ms, 1,024 <= 30 ms, cold <= 0.2 s beyond warm; bulk >= 2,000x NAVSIM.
 """
 
@@ -17,7 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -71,7 +75,7 @@ def run_scorer_api_bench(
     scene_files: Sequence[str],
     anchors: np.ndarray,
     interval: float = 0.1,
-    metric_sets: Sequence[str] = ("v1.1", "v2"),
+    scorers: Optional[Sequence[Any]] = None,
     sizes: Sequence[int] = SIZES,
     repeat: int = 5,
     cold: bool = True,
@@ -81,20 +85,30 @@ def run_scorer_api_bench(
     navsim_timing: Optional[str] = None,
     navsim_sample: int = 20,
     seed: int = 0,
+    navsim_v2: Optional[str] = None,
 ) -> List[Dict[str, float]]:
-    """Print the latency table and return its rows (one per scene and metric set; seconds of CPU time)."""
+    """Print the latency table and return its rows (one per scene and scorer; seconds of CPU time).
+
+    scorers: scorer objects that :class:`~navsim_drivedpo.scoring.scene_scorer.SceneScorer` builds for their
+    ``metric_set`` (default: NAVSIM v1.1's and v2.2's log-replay scorers)."""
+    if scorers is None:
+        from ..scoring.pdm_scorer import PDM_SCORER
+        from ..scoring.v2 import EPDM_SCORER
+
+        scorers = (PDM_SCORER, EPDM_SCORER)
+    navsims = {"v1.1": navsim, "v2": navsim_v2} if navsim_timing else {}
     with tempfile.TemporaryDirectory(prefix="drivedpo-bench-api-") as tmp:
         return _run(
             scene_files,
             anchors,
             interval,
-            metric_sets,
+            scorers,
             sizes,
             repeat,
             cold,
             seed,
             tmp,
-            navsim,
+            navsims,
             nuplan,
             navsim_python,
             navsim_timing,
@@ -106,13 +120,13 @@ def _run(
     scene_files,
     anchors,
     interval,
-    metric_sets,
+    scorers,
     sizes,
     repeat,
     cold,
     seed,
     tmp,
-    navsim,
+    navsims,
     nuplan,
     navsim_python,
     navsim_timing,
@@ -132,10 +146,13 @@ def _run(
     print(header)
     for path in scene_files:
         name = os.path.basename(path).split(".")[0]
-        for ms in metric_sets:
-            row: Dict[str, float] = {}
+        for scorer in scorers:
+            ms = scorer.metric_set
+            row: Dict[str, Any] = {}
             row["context"] = _median_cpu(lambda: SceneScorer.from_file(path, ms), repeat)
             s = SceneScorer.from_file(path, ms)
+            if s.scorer is not scorer:
+                raise ValueError(f"scorers: {scorer!r} is not the scorer SceneScorer builds for {ms!r} ({s.scorer!r})")
             for n in sizes:
                 row[n] = _median_cpu(lambda: s.score(draws[n], interval), repeat)
             if cold:
@@ -143,7 +160,7 @@ def _run(
                 row["cold_extra"] = c["first_s"] - c["warm_s"]
                 row["cold_extra_cpu"] = c["first_cpu"] - c["warm_cpu"]
                 row["cold_import"] = c["import_s"]
-            rows.append({"scene": name, "metric_set": ms, **row})
+            rows.append({"scene": name, "metric_set": ms, "version": scorer.version, **row})
             cells = "".join(f" {row[n] * 1e3:9.1f}" for n in sizes)
             extra = ""
             if cold:
@@ -151,10 +168,20 @@ def _run(
                 extra += f" (import {row['cold_import']:.2f} s)"
             print(f"{name:28s} {ms:5s} {row['context'] * 1e3:9.1f}{cells}{extra}")
     _print_targets(rows, sizes)
-    if navsim and navsim_timing and scene_files:
-        _navsim_ratio(
-            scene_files[0], draws[max(sizes)], rows, navsim, nuplan, navsim_python, navsim_timing, navsim_sample, tmp
-        )
+    for version, checkout in navsims.items():
+        if checkout and scene_files:
+            _navsim_ratio(
+                scene_files[0],
+                draws[max(sizes)],
+                rows,
+                version,
+                checkout,
+                nuplan,
+                navsim_python,
+                navsim_timing,
+                navsim_sample,
+                tmp,
+            )
     return rows
 
 
@@ -176,27 +203,37 @@ def _print_targets(rows: List[Dict[str, float]], sizes: Sequence[int]) -> None:
     print("targets: " + "; ".join(checks))
 
 
-def _navsim_ratio(scene, cands, rows, navsim, nuplan, navsim_python, navsim_timing, sample, tmp) -> None:
+#: the label of NAVSIM's release whose scorer a metric set reproduces
+NAVSIM_RELEASE = {"v1.1": "NAVSIM v1.1", "v2": "NAVSIM v2.2"}
+
+
+def _navsim_ratio(scene, cands, rows, metric_set, navsim, nuplan, navsim_python, navsim_timing, sample, tmp) -> None:
+    """Time NAVSIM's ``pdm_score`` of ``metric_set`` (navsim_timing.py ``--version``) one candidate at a time on
+    ``scene`` and print its ratio to our per-candidate CPU time at ``len(cands)`` for that metric set's rows; the
+    NAVSIM figures are stored on those rows (``navsim_per_candidate_cpu_s``, ``navsim_ratio``)."""
     path = os.path.join(tmp, "bulk.npy")
     np.save(path, cands)
     cmd = [navsim_python or sys.executable, navsim_timing, "--navsim", navsim, "--nuplan", nuplan or navsim]
-    cmd += ["--scene", scene, "--candidates", path, "--sample", str(sample), "--no-batched"]
+    cmd += ["--scene", scene, "--candidates", path, "--sample", str(sample), "--no-batched", "--version", metric_set]
     out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    label = NAVSIM_RELEASE[metric_set]
     if out.returncode != 0:
-        print("NAVSIM timing failed:\n" + out.stderr[-2000:])
+        print(f"{label} timing failed:\n" + out.stderr[-2000:])
         return
     nav = json.loads(out.stdout.strip().splitlines()[-1])
     n = len(cands)
     name = os.path.basename(scene).split(".")[0]
     for r in rows:
-        if r["scene"] == name:
+        if r["scene"] == name and r["metric_set"] == metric_set:
             ours = r[n] / n
             theirs = nav.get("per_candidate_cpu_s", nav["per_candidate_s"])  # CPU time on both sides
             ratio = theirs / ours
+            r.update(navsim_per_candidate_cpu_s=theirs, navsim_per_candidate_s=nav["per_candidate_s"])
+            r["navsim_ratio"] = ratio
             ok = "met" if ratio >= TARGET_NAVSIM_RATIO else "NOT met"
             print(
-                f"NAVSIM v1.1 pdm_score on {name} ({sample} candidates one by one): {theirs * 1e3:.1f} ms CPU "
+                f"{label} pdm_score on {name} ({sample} candidates one by one): {theirs * 1e3:.1f} ms CPU "
                 f"({nav['per_candidate_s'] * 1e3:.1f} ms wall) per candidate; "
-                f"ours ({r['metric_set']}) {ours * 1e6:.1f} us CPU per candidate at {n}: {ratio:.0f}x "
-                f"(>= {TARGET_NAVSIM_RATIO:.0f}x: {ok})"
+                f"ours ({r['metric_set']}, {r['version']}) {ours * 1e6:.1f} us CPU per candidate at {n}: "
+                f"{ratio:.0f}x (>= {TARGET_NAVSIM_RATIO:.0f}x: {ok})"
             )

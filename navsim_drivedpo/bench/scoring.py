@@ -24,7 +24,7 @@ import resource
 import subprocess
 import sys
 import time
-from typing import List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 #: the JSON scenes timed when present in ``scenes_json`` (else every ``*.json`` of it)
 JSON_SCENES = (
@@ -63,16 +63,16 @@ def json_scene_files(scenes_json: Optional[str]) -> List[str]:
     return named or sorted(glob.glob(os.path.join(scenes_json, "*.json")))
 
 
-def print_stage_split(scenes, anchors, interval: float, backends) -> None:
-    """CPU ms per scene of every stage (:func:`..scoring.pdm_scorer.score_candidates` ``stage_times``), mean
-    over the scenes, per backend, in a separate pass (the timing above runs without the stage timer)."""
-    from ..scoring import score_candidates
-
+def print_stage_split(scenes, anchors, interval: float, backends, scorer: Any = None) -> None:
+    """CPU ms per scene of every stage (the ``stage_times`` option of the v1.1 scorer object, default
+    ``scoring.pdm_scorer.PDM_SCORER``), mean over the scenes, per backend, in a separate pass (the timing above
+    runs without the stage timer)."""
+    scorer = _v11_scorer(scorer)
     split = {}
     for b in backends:
         times = {}
         for _, scene, _ in scenes:
-            score_candidates(scene, anchors, interval, backend=b, stage_times=times)
+            scorer.score(scene, anchors, interval, backend=b, stage_times=times)
         split[b] = {k: v / len(scenes) * 1e3 for k, v in times.items()}
     keys = list(split[backends[-1]]) + [k for k in split[backends[0]] if k not in split[backends[-1]]]
     print(f"stage split at {len(anchors)} anchors (cpu ms per scene, mean over {len(scenes)} scenes):")
@@ -80,6 +80,18 @@ def print_stage_split(scenes, anchors, interval: float, backends) -> None:
     for k in keys:
         print("  " + f"{k:<30}" + "".join(f"{split[b][k]:9.1f}" if k in split[b] else f"{'-':>9}" for b in backends))
     print("  " + f"{'total':<30}" + "".join(f"{sum(split[b].values()):9.1f}" for b in backends))
+
+
+def _v11_scorer(scorer: Any) -> Any:
+    """The scorer this bench times: a NAVSIM v1.1 scorer object (default ``PDM_SCORER``); it reads its
+    ``metric_set`` (the stage split and the NAVSIM v1.1 comparison need v1.1)."""
+    if scorer is None:
+        from ..scoring.pdm_scorer import PDM_SCORER
+
+        return PDM_SCORER
+    if getattr(scorer, "metric_set", None) != "v1.1":
+        raise ValueError(f"scorer: bench score times a NAVSIM v1.1 scorer, got {scorer!r}")
+    return scorer
 
 
 def run_scoring_bench(
@@ -91,15 +103,18 @@ def run_scoring_bench(
     navsim_python: Optional[str] = None,
     navsim_timing: Optional[str] = None,
     navsim_sample: int = 100,
+    scorer: Any = None,
 ) -> int:
-    """Print the figures; returns an exit status (0, or 1 when the NAVSIM comparison failed)."""
+    """Print the figures; returns an exit status (0, or 1 when the NAVSIM comparison failed). ``scorer``: the v1.1
+    scorer object timed (default ``PDM_SCORER``); the header names its ``version``."""
+    scorer = _v11_scorer(scorer)
     _one_core()
     import numpy as np
 
     from ..anchors.vocabulary import resolve_vocabulary_path
     from ..scenes.scene_json import load_scene_json
-    from ..scoring import score_candidates
     from ..scoring.allocator import keep_freed_memory
+
     from ..synthetic.generator import generate_scene
 
     keep_freed_memory()  # as the cache workers score (opt-in process tuning, scoring/allocator.py)
@@ -118,15 +133,16 @@ def run_scoring_bench(
 
     backends = ["numpy"] + (["numba"] if numba_available() else [])
     print(
-        f"anchors: {path} {anchors.shape} at {interval} s; {len(scenes)} scenes; one core; backends "
+        f"anchors: {path} {anchors.shape} at {interval} s; {len(scenes)} scenes; scorer {scorer.version}; one core; "
+        "backends "
         f"{', '.join(backends)}; load average {os.getloadavg()[0]:.2f} (2 cores shared: figures are noisy)"
     )
     t0 = time.perf_counter()
     warm = anchors[:256]  # >= 20,000 box points: the raster path, so every kernel is loaded (or compiled) here
-    score_candidates(scenes[0][1], warm, interval, backend=backends[-1])  # imports, JIT cache load
+    scorer.score(scenes[0][1], warm, interval, backend=backends[-1])  # imports, JIT cache load
     print(f"first call ({backends[-1]}: imports, kernel cache load or compile): {time.perf_counter() - t0:.2f} s")
     for b in backends:
-        score_candidates(scenes[0][1], warm, interval, backend=b)  # warm-up
+        scorer.score(scenes[0][1], warm, interval, backend=b)  # warm-up
     mirrored = anchors * np.array([1.0, -1.0, -1.0])
     sets = [(len(anchors), anchors), (2 * len(anchors), np.concatenate([anchors, mirrored]))]
     summary = {}
@@ -140,7 +156,7 @@ def run_scoring_bench(
                 best = cpu = None
                 for _ in range(repeat):
                     t0, c0 = time.perf_counter(), time.process_time()
-                    res = score_candidates(scene, cands, interval, backend=b)
+                    res = scorer.score(scene, cands, interval, backend=b)
                     dt, dc = time.perf_counter() - t0, time.process_time() - c0
                     best = dt if best is None else min(best, dt)
                     cpu = dc if cpu is None else min(cpu, dc)
@@ -165,7 +181,7 @@ def run_scoring_bench(
         if len(backends) == 2:
             line += f", ratio {by['numpy'].mean() / by['numba'].mean():.1f}x"
         print(line)
-    print_stage_split(scenes, anchors, interval, backends)
+    print_stage_split(scenes, anchors, interval, backends, scorer)
     by = summary[len(anchors)]
     fast = by[backends[-1]].mean()
     checks = [

@@ -66,6 +66,7 @@ def _cmd_api(a) -> int:
         navsim_python=a.navsim_python,
         navsim_timing=a.navsim_timing,
         navsim_sample=a.navsim_sample,
+        navsim_v2=a.navsim_v2,
     )
     return OK
 
@@ -127,6 +128,12 @@ def register(sub) -> None:
     p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--no-cold", action="store_true", help="skip the fresh-process cold-start measurement")
     p.add_argument("--navsim", default=None, help="NAVSIM v1.1 checkout (folder containing navsim/) for the ratio")
+    p.add_argument(
+        "--navsim-v2",
+        default=None,
+        metavar="DIR",
+        help="NAVSIM v2.2 checkout (folder containing navsim/) for the v2 ratio (same --nuplan, --navsim-python)",
+    )
     p.add_argument("--nuplan", default=None, help="nuplan-devkit checkout (folder containing nuplan/)")
     p.add_argument("--navsim-python", default=None, help="python of an environment where NAVSIM's deps are installed")
     p.add_argument("--navsim-timing", default=None, metavar="FILE", help="dev/navsim_parity/navsim_timing.py")

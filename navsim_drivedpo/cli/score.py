@@ -1,9 +1,10 @@
 """``drivedpo score``: PDM score (NAVSIM v1.1) or EPDMS (NAVSIM v2.2, ``--metric-set v2``) of an (N, T, 3) candidate
 array on one scene (imports no torch).
 
-v2 calls the public scorers ``scoring.v2.score_candidates_v2`` (log replay, NAVSIM's one-stage default) and
-``scoring.v2.reactive.score_candidates_v2_reactive`` (``--traffic reactive``: IDM agents on the scene's lane graph)
-and writes every metric of their result (:data:`V2_FILE_KEYS`, docs/cli.md)."""
+v2 scores with the scorer object of ``--traffic`` (``scoring.scene_scorer.get_scorer``: ``scoring.v2.EPDM_SCORER``,
+log replay, NAVSIM's one-stage default, or ``scoring.v2.reactive.REACTIVE_EPDM_SCORER``, ``--traffic reactive``: IDM
+agents on the scene's lane graph) and writes every metric of its result (:data:`V2_FILE_KEYS`, docs/cli.md) and
+its ``metric_set``."""
 
 from __future__ import annotations
 
@@ -77,7 +78,7 @@ def _human_filter_note(scene, path: str, human_filter: bool) -> str:
     return "on"
 
 
-def _save_v2(path: str, res, traffic: str, human_filter: bool) -> None:
+def _save_v2(path: str, res, traffic: str, human_filter: bool, metric_set: str) -> None:
     import numpy as np
 
     from ..common.atomic import atomic_save_npz
@@ -87,7 +88,7 @@ def _save_v2(path: str, res, traffic: str, human_filter: bool) -> None:
     arrays.update({f"human_{k}": np.float64(v) for k, v in res.human.items()})
     arrays.update({f"reference_{k}": np.asarray(v, np.float64) for k, v in res.reference.items()})
     arrays["filtered"] = np.array(list(res.filtered), dtype=str)
-    arrays["metric_set"] = np.array("v2")
+    arrays["metric_set"] = np.array(metric_set)
     arrays["traffic"] = np.array(traffic)
     arrays["human_filter"] = np.array(bool(human_filter))
     arrays["seconds"] = np.float64(res.seconds)
@@ -106,6 +107,10 @@ def _score_v2(a) -> int:
     scene, graph = _load_scene(a.scene, traffic == "reactive")
     note = _human_filter_note(scene, a.scene, human_filter)
     cands = load_candidates(a.candidates)
+    from ..scoring.scene_scorer import get_scorer
+
+    scorer = get_scorer("v2", traffic)
+    options = {"human_filter": human_filter}
     try:
         if traffic == "reactive":
             if graph is None:
@@ -114,23 +119,19 @@ def _score_v2(a) -> int:
                     "lane_graph block of pdm-scene/1 JSON (docs/scene_json.md) or a scene file of scenes generate "
                     "--lane-graph"
                 )
-            from ..scoring.v2.reactive import score_candidates_v2_reactive
-
             try:
-                res = score_candidates_v2_reactive(scene, cands, a.interval, graph, human_filter=human_filter)
+                res = scorer.score(scene, cands, a.interval, lane_graph=graph, **options)
             except RuntimeError as e:  # the IDM agents' own check; NAVSIM's raises the same on this scene
                 raise ValueError(
                     f"{a.scene}: reactive traffic: {e} (a vehicle's lane baseline ends before or misses it; "
                     "NAVSIM's IDM agents fail the same way): check the lane_graph baselines"
                 ) from None
         else:
-            from ..scoring.v2 import score_candidates_v2
-
-            res = score_candidates_v2(scene, cands, a.interval, human_filter=human_filter)
+            res = scorer.score(scene, cands, a.interval, **options)
     except ValueError as e:
         msg = str(e)
         raise ValueError(msg if msg.startswith(a.scene) else f"{a.candidates}: {msg}") from None
-    _save_v2(a.out, res, traffic, human_filter)
+    _save_v2(a.out, res, traffic, human_filter, scorer.metric_set)
     traffic_words = "reactive IDM traffic" if traffic == "reactive" else "log replay (non-reactive)"
     print(
         f"scored {len(cands)} candidates of {scene.token} with EPDMS (NAVSIM v2.2, one stage, {traffic_words}) "

@@ -1,4 +1,4 @@
-"""Helpers shared by evaluation and submission: agent loading, scene selection, atomic writes."""
+"""Helpers shared by evaluation and submission: agent loading, scene selection, the scorer, atomic writes."""
 
 from __future__ import annotations
 
@@ -21,9 +21,36 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "read_token_file",
+    "resolve_scorer",
+    "traffic_of",
 ]
 
 BUILTIN_AGENTS = ("constant_velocity", "human", "pdm_closed")
+
+
+def resolve_scorer(scorer: Any = None, metric_set: Any = None, traffic: str = "non_reactive") -> Any:
+    """The scorer object an evaluation scores with (``scoring.scorer.Scorer``: ``metric_set``, ``version``,
+    ``score``). ``scorer``: a scorer object (returned as it is), a metric-set name (``"v1.1"`` / ``"v2"``) or None;
+    None takes ``metric_set`` (default v1.1) and ``traffic`` (v2: ``"non_reactive"`` log replay or ``"reactive"``)
+    through ``scoring.scene_scorer.get_scorer``. A scorer object whose ``metric_set`` contradicts a given
+    ``metric_set`` is a ValueError."""
+    from ..scoring.metric_sets import get_metric_set
+    from ..scoring.scene_scorer import get_scorer
+
+    if scorer is None or isinstance(scorer, str):
+        return get_scorer(scorer if isinstance(scorer, str) else metric_set, traffic)
+    for attr in ("metric_set", "version", "score"):
+        if not hasattr(scorer, attr):
+            raise TypeError(f"scorer: {type(scorer).__name__} has no '{attr}' (expected a scoring.scorer.Scorer)")
+    if metric_set is not None and get_metric_set(metric_set).name != scorer.metric_set:
+        raise ValueError(f"scorer: {scorer!r} scores metric set {scorer.metric_set!r}, not {metric_set!r}")
+    return scorer
+
+
+def traffic_of(scorer: Any) -> str:
+    """``"reactive"`` for a scorer whose calls take the scene's lane graph (the IDM traffic drives on it),
+    else ``"non_reactive"`` (log replay)."""
+    return "reactive" if "lane_graph" in tuple(getattr(scorer, "options", ())) else "non_reactive"
 
 
 class AgentUnavailable(ValueError):

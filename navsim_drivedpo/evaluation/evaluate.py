@@ -1,15 +1,16 @@
 """PDM-score an agent on scene files, with NAVSIM v1.1 ``run_pdm_score.py``'s table.
 
-For every scene: ``AgentInput`` (``scene.get_agent_input()``) -> ``agent.compute_trajectory`` -> our
-NAVSIM-v1.1-exact scorer (:func:`navsim_drivedpo.scoring.score_candidates`, the interval taken from the
-trajectory's ``trajectory_sampling``) -> one row with NAVSIM's columns, in NAVSIM's order::
+For every scene: ``AgentInput`` (``scene.get_agent_input()``) -> ``agent.compute_trajectory`` -> a scorer
+object (``scoring.scorer.Scorer``; default our NAVSIM-v1.1-exact ``scoring.pdm_scorer.PDM_SCORER``, the interval
+taken from the trajectory's ``trajectory_sampling``) -> one row with the columns of the scorer's ``metric_set``, in
+NAVSIM's order::
 
     token, valid, no_at_fault_collisions, drivable_area_compliance, ego_progress,
     time_to_collision_within_bound, comfort, driving_direction_compliance, score
 
-plus ``family`` (the scenario family; empty for the average row).  With ``metric_set="v2"`` the scorer is our
-NAVSIM-v2.2-exact EPDMS scorer (:func:`navsim_drivedpo.scoring.v2.score_candidates_v2`, one stage, log replay)
-and the columns are those of NAVSIM v2's ``run_pdm_score_one_stage.py``::
+plus ``family`` (the scenario family; empty for the average row).  With ``metric_set="v2"`` (or
+``scorer=EPDM_SCORER``) the scorer is our NAVSIM-v2.2-exact EPDMS scorer (``scoring.v2.EPDM_SCORER``, one stage,
+log replay) and the columns are those of NAVSIM v2's ``run_pdm_score_one_stage.py``::
 
     token, valid, no_at_fault_collisions, drivable_area_compliance, driving_direction_compliance,
     traffic_light_compliance, ego_progress, time_to_collision_within_bound, lane_keeping, history_comfort,
@@ -49,7 +50,7 @@ import pandas as pd
 from ..scoring.metric_sets import DEFAULT_METRIC_SET, METRIC_SETS
 from ..scoring.metric_sets import V1_1 as _V1_1
 from ..scoring.metric_sets import V2 as _V2
-from .common import SceneEntry, atomic_write_text, select_scenes
+from .common import SceneEntry, atomic_write_text, resolve_scorer, select_scenes
 
 __all__ = [
     "NAVSIM_COLUMNS",
@@ -149,18 +150,14 @@ def trajectory_array(trajectory: Any) -> Tuple[np.ndarray, float]:
     return poses.astype(np.float64), float(dt)
 
 
-def score_trajectory(metric_scene: Any, trajectory: Any, metric_set: Any = None) -> Dict[str, float]:
-    """NAVSIM's metric columns for one trajectory on one metric scene (v1.1 PDMS, or v2 EPDMS one stage)."""
-    spec = table_spec(metric_set)
+def score_trajectory(metric_scene: Any, trajectory: Any, scorer: Any = None) -> Dict[str, float]:
+    """NAVSIM's metric columns for one trajectory on one metric scene, scored with ``scorer`` (a
+    ``scoring.scorer.Scorer``, or a metric-set name: :func:`~.common.resolve_scorer`; default NAVSIM v1.1 PDMS;
+    ``EPDM_SCORER``: v2 EPDMS one stage); the columns are those of the scorer's ``metric_set``."""
+    scorer = resolve_scorer(scorer)
+    spec = table_spec(scorer.metric_set)
     poses, dt = trajectory_array(trajectory)
-    if spec.metric_set == "v2":
-        from ..scoring.v2 import score_candidates_v2
-
-        s = score_candidates_v2(metric_scene, poses[None], dt)
-    else:
-        from ..scoring import score_candidates
-
-        s = score_candidates(metric_scene, poses[None], dt)
+    s = scorer.score(metric_scene, poses[None], dt)
     return {col: float(getattr(s, key)[0]) for col, key in spec.from_scorer.items()}
 
 
@@ -206,12 +203,14 @@ def _table(rows: List[Dict[str, Any]], spec: Optional[TableSpec] = None) -> pd.D
 
 
 def evaluate_records(
-    agent: Any, entries: Sequence[SceneEntry], progress: bool = False, metric_set: Any = None
+    agent: Any, entries: Sequence[SceneEntry], progress: bool = False, metric_set: Any = None, scorer: Any = None
 ) -> Tuple[pd.DataFrame, List[Failure]]:
-    """Rows (with the average row) and failures; no files written, ``initialize()`` not called."""
+    """Rows (with the average row) and failures; no files written, ``initialize()`` not called. ``scorer``: the
+    scorer object (:func:`~.common.resolve_scorer`; None: the one of ``metric_set``)."""
     from ..scenes.io import load_scene
 
-    spec = table_spec(metric_set)
+    scorer = resolve_scorer(scorer, metric_set)
+    spec = table_spec(scorer.metric_set)
     rows: List[Dict[str, Any]] = []
     failures: List[Failure] = []
     no_history: List[str] = []
@@ -227,7 +226,7 @@ def evaluate_records(
             token = record.metric.token or token
             family = family or record.metric.family
             row = {"token": token, "valid": True}
-            row.update(score_trajectory(record.metric, call_agent(agent, record), spec.metric_set))
+            row.update(score_trajectory(record.metric, call_agent(agent, record), scorer))
             row["family"] = family or ""
             rows.append(row)
             if spec.metric_set == "v2" and not has_ego_history(record.metric):
@@ -237,6 +236,7 @@ def evaluate_records(
             rows.append(_nan_row(token, family, spec))
     table = _table(rows, spec)
     table.attrs["no_ego_history"] = no_history
+    table.attrs["scorer_version"] = scorer.version
     return table, failures
 
 
@@ -274,23 +274,27 @@ def evaluate_agent(
     progress: bool = False,
     verbose: bool = True,
     metric_set: Any = None,
+    scorer: Any = None,
 ) -> pd.DataFrame:
     """PDM-score ``agent`` on ``scene_files`` (a scene directory or a list of ``*.scene.npz``) and write
     ``out_dir/pdm_scores.csv`` (NAVSIM's columns + family, the ``average`` row last, written like NAVSIM's
     ``DataFrame.to_csv`` with its index column), ``failures.json`` and ``summary.txt`` (all atomically).
 
     Calls ``agent.initialize()`` first (as NAVSIM's ``run_pdm_score`` does) unless ``initialize=False``.
-    ``metric_set="v2"``: NAVSIM v2's EPDMS and its one-stage columns (module docstring).
-    Returns the table; ``df.attrs`` holds ``failures`` (list of dicts), ``csv_path``, ``agent``, ``seconds``.
+    ``scorer``: the scorer object (``scoring.scorer.Scorer``; its ``metric_set`` picks the columns), or None for
+    the one of ``metric_set`` (``"v1.1"`` default; ``"v2"``: NAVSIM v2's EPDMS and its one-stage columns, module
+    docstring). Returns the table; ``df.attrs`` holds ``failures`` (list of dicts), ``csv_path``, ``agent``,
+    ``seconds``, ``metric_set`` and ``scorer_version``.
     """
     entries = select_scenes(scene_files, split)
     if not entries:
         where = scene_files if isinstance(scene_files, str) else f"{len(scene_files)} given files"
         raise ValueError(f"no scene files to evaluate in {where}" + (f" for split '{split}'" if split else ""))
     t0 = time.perf_counter()
+    scorer = resolve_scorer(scorer, metric_set)
     if initialize:
         agent.initialize()
-    df, failures = evaluate_records(agent, entries, progress=progress, metric_set=metric_set)
+    df, failures = evaluate_records(agent, entries, progress=progress, scorer=scorer)
     seconds = time.perf_counter() - t0
     text = format_summary(
         df, failures, title=f"{_agent_name(agent)} on {len(entries)} scenes" + (f" (split {split})" if split else "")
@@ -301,7 +305,7 @@ def evaluate_agent(
         print(f"warning: {note}", file=sys.stderr)
         text += f"note: {note}\n"
     write_run_files(out_dir, df, failures, text, agent, seconds, csv_name, verbose)
-    df.attrs.update(metric_set=table_spec(metric_set).metric_set)
+    df.attrs.update(metric_set=scorer.metric_set, scorer_version=scorer.version)
     return df
 
 

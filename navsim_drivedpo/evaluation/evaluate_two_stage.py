@@ -5,8 +5,9 @@ What NAVSIM's script does, and what this module does the same way (docs/pdms_v2_
 1. every frame of the mapping (:mod:`.two_stage_mapping`; stage one: the original frames now / previous, stage two:
    the synthetic frames) is handed to the agent (``AgentInput``, as in the one-stage evaluation) and its trajectory
    is scored ALONE with EPDMS (v2.2 semantics), with the REACTIVE IDM traffic by default (NAVSIM's
-   ``cfg.traffic_agents_policy.reactive`` for both stages; :func:`~navsim_drivedpo.scoring.v2.reactive.
-   score_candidates_v2_reactive`, which needs the scene's lane graph) or the log replay (``traffic="non_reactive"``);
+   ``cfg.traffic_agents_policy.reactive`` for both stages; the scorer object ``scoring.v2.reactive.
+   REACTIVE_EPDM_SCORER``, which needs the scene's lane graph) or the log replay (``traffic="non_reactive"``:
+   ``scoring.v2.EPDM_SCORER``), or any v2 scorer object given as ``scorer``;
    the human-agent filter on original frames only;
 2. per frame the row NAVSIM builds: the PDMResults columns, ``frame_type``, ``start_time`` [s]
    (``metric_cache.timepoint.time_s``), the trajectory's last pose in global coordinates (``endpoint_x/y``,
@@ -36,6 +37,7 @@ import numpy as np
 import pandas as pd
 
 from ..scoring.metric_sets import V2 as _V2
+from .common import resolve_scorer, traffic_of
 from .evaluate import SHORT_NAMES_V2, Failure, _agent_name, call_agent, trajectory_array, write_run_files
 from .two_stage import (
     EC_COLUMN,
@@ -49,6 +51,7 @@ from .two_stage_mapping import Mapping, resolve_frames, stage_of_tokens
 
 __all__ = [
     "TRAFFIC_POLICIES",
+    "two_stage_scorer",
     "frame_row",
     "score_frames",
     "aggregate",
@@ -72,29 +75,47 @@ def _frame_type(metric: Any) -> str:
     return "synthetic" if (v2 is not None and v2.synthetic) else "original"
 
 
+def two_stage_scorer(scorer: Any = None, traffic: Optional[str] = None) -> Tuple[Any, str]:
+    """(scorer object, traffic) of a two-stage run: ``scorer`` (a v2 ``scoring.scorer.Scorer``; its traffic is
+    :func:`~.common.traffic_of`) or, when None, the v2 scorer of ``traffic`` (default ``"reactive"``, NAVSIM's). A
+    ``traffic`` that contradicts the scorer's, or a scorer of another metric set, is a ValueError."""
+    if traffic is not None and traffic not in TRAFFIC_POLICIES:
+        raise ValueError(f"traffic: expected one of {TRAFFIC_POLICIES}, got {traffic!r}")
+    if scorer is None:
+        traffic = traffic or "reactive"
+        return resolve_scorer(None, "v2", traffic), traffic
+    scorer = resolve_scorer(scorer, "v2")
+    own = traffic_of(scorer)
+    if traffic is not None and traffic != own:
+        raise ValueError(f"traffic: {traffic!r}, but the scorer {scorer!r} drives {own} traffic")
+    return scorer, own
+
+
 def frame_row(
-    metric: Any, trajectory: Any, traffic: str = "reactive", lane_graph: Any = None, backend: Optional[str] = None
+    metric: Any,
+    trajectory: Any,
+    traffic: Optional[str] = None,
+    lane_graph: Any = None,
+    backend: Optional[str] = None,
+    scorer: Any = None,
 ) -> Dict[str, Any]:
     """NAVSIM ``run_pdm_score``'s score row of one frame (module docstring, step 2) for the agent's ``trajectory``
-    on the metric scene ``metric``; ``lane_graph`` (scenes.lane_graph.LaneGraph) is required for reactive traffic."""
+    on the metric scene ``metric``, scored with ``scorer`` (a v2 scorer object; None: the one of ``traffic``,
+    default reactive: :func:`two_stage_scorer`); ``lane_graph`` (scenes.lane_graph.LaneGraph) is required for
+    reactive traffic."""
     from ..simulation.trajectory_interpolation import ego_start_pose, relative_to_absolute
 
-    if traffic not in TRAFFIC_POLICIES:
-        raise ValueError(f"traffic: expected one of {TRAFFIC_POLICIES}, got {traffic!r}")
+    scorer, traffic = two_stage_scorer(scorer, traffic)
     poses, dt = trajectory_array(trajectory)
+    options: Dict[str, Any] = {}
     if traffic == "reactive":
         if lane_graph is None:
             raise ValueError(
                 "field 'lane_graph': missing; the reactive IDM traffic drives on the scene's lanes "
                 "(write scenes with a lane graph, or use --traffic non_reactive)"
             )
-        from ..scoring.v2.reactive import score_candidates_v2_reactive
-
-        s = score_candidates_v2_reactive(metric, poses[None], dt, lane_graph, backend=backend, return_states=True)
-    else:
-        from ..scoring.v2 import score_candidates_v2
-
-        s = score_candidates_v2(metric, poses[None], dt, backend=backend, return_states=True)
+        options["lane_graph"] = lane_graph
+    s = scorer.score(metric, poses[None], dt, backend=backend, return_states=True, **options)
     origin = ego_start_pose(np.asarray(metric.ego.rear_axle, dtype=np.float64))
     end = relative_to_absolute(poses[None, -1:], origin)[0, 0]
     row: Dict[str, Any] = {
@@ -128,13 +149,16 @@ def score_frames(
     agent: Any,
     load: Callable[[str], Any],
     mapping: Mapping,
-    traffic: str = "reactive",
+    traffic: Optional[str] = None,
     progress: bool = False,
     backend: Optional[str] = None,
+    scorer: Any = None,
 ) -> Tuple[pd.DataFrame, List[Failure]]:
     """Score rows of every token of ``mapping`` (stage one first, then stage two, each in mapping order) and the
     failures. ``load(token)`` returns the token's :class:`~navsim_drivedpo.scenes.io.SceneRecord`; any exception
-    (loading, agent, scoring, a frame whose scene type contradicts its stage) gives a failed row, as NAVSIM."""
+    (loading, agent, scoring, a frame whose scene type contradicts its stage) gives a failed row, as NAVSIM.
+    ``scorer`` / ``traffic``: :func:`two_stage_scorer`."""
+    scorer, traffic = two_stage_scorer(scorer, traffic)
     stage = stage_of_tokens(mapping)
     order = [t for t, s in stage.items() if s == "original"] + [t for t, s in stage.items() if s == "synthetic"]
     rows: List[Dict[str, Any]] = []
@@ -154,7 +178,8 @@ def score_frames(
                     f"field 'navsim_v2.scene_type': the mapping makes it a {place} ({stage[token]}) frame, "
                     f"the scene file says {_frame_type(metric)}"
                 )
-            row = frame_row(metric, call_agent(agent, record), traffic, getattr(record, "lane_graph", None), backend)
+            graph = getattr(record, "lane_graph", None)
+            row = frame_row(metric, call_agent(agent, record), traffic, graph, backend, scorer)
             row["family"] = metric.family or ""
         except Exception as exc:  # NAVSIM: any exception -> valid=False, the run goes on
             failures.append(Failure(token, "", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
@@ -187,23 +212,27 @@ def evaluate_two_stage(
     mapping_path: str,
     out_dir: str,
     split: Optional[str] = None,
-    traffic: str = "reactive",
+    traffic: Optional[str] = None,
     *,
     initialize: bool = True,
     progress: bool = False,
     verbose: bool = True,
     backend: Optional[str] = None,
+    scorer: Any = None,
 ) -> pd.DataFrame:
     """Two-stage EPDMS of ``agent`` on the scene directory ``scenes`` with the mapping file ``mapping_path``
     (NAVSIM's split YAML or JSON, :func:`~.two_stage_mapping.read_mapping`). ``split``: keep the mapping's pairs
     whose now or previous frame is in that split of the manifest (NAVSIM: in the scene filter); stage-two frames
     are looked up in the whole directory. Writes ``out_dir/pdm_scores.csv`` (NAVSIM's two-stage columns +
     ``family``), ``failures.json`` and ``summary.txt`` atomically. Returns the table; ``df.attrs``: failures,
-    csv_path, agent, seconds, pseudo_closed_loop_valid, fallback_reason, traffic, metric_set ("v2")."""
+    csv_path, agent, seconds, pseudo_closed_loop_valid, fallback_reason, traffic, metric_set ("v2"),
+    scorer_version. ``scorer``: a v2 scorer object, or None for the one of ``traffic`` (default ``"reactive"``,
+    NAVSIM's; :func:`two_stage_scorer`)."""
     from ..scenes.io import load_scene
 
-    if traffic not in TRAFFIC_POLICIES:
+    if traffic is not None and traffic not in TRAFFIC_POLICIES:
         raise ValueError(f"--traffic: expected one of {', '.join(TRAFFIC_POLICIES)}, got {traffic!r}")
+    scorer, traffic = two_stage_scorer(scorer, traffic)
     mapping, stage, index = resolve_frames(scenes, mapping_path, split)
 
     def load(token: str) -> Any:
@@ -212,7 +241,7 @@ def evaluate_two_stage(
     t0 = time.perf_counter()
     if initialize:
         agent.initialize()
-    rows, failures = score_frames(agent, load, mapping, traffic, progress=progress, backend=backend)
+    rows, failures = score_frames(agent, load, mapping, traffic, progress=progress, backend=backend, scorer=scorer)
     for f in failures:
         f.file = f.file or index[f.token].path
     table, valid, reason = aggregate(rows, mapping)
@@ -230,7 +259,8 @@ def evaluate_two_stage(
         title += "\nleft out: " + describe_left_out(mapping.left_out, mapping_path, split)
     text = format_two_stage_summary(table, failures, valid, reason, title)
     write_run_files(out_dir, table, failures, text, agent, seconds, verbose=verbose)
-    table.attrs.update(pseudo_closed_loop_valid=valid, fallback_reason=reason, traffic=traffic, metric_set="v2")
+    table.attrs.update(pseudo_closed_loop_valid=valid, fallback_reason=reason, traffic=traffic)
+    table.attrs.update(metric_set=scorer.metric_set, scorer_version=scorer.version)
     return table
 
 

@@ -7,7 +7,7 @@ import os
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence
 
-from .common import BUILTIN_AGENTS, AgentUnavailable, load_agent
+from .common import BUILTIN_AGENTS, AgentUnavailable, load_agent, resolve_scorer
 
 
 @dataclass
@@ -34,9 +34,15 @@ def evaluate_agents(
     """Evaluate several agents (builtin names or YAMLs) on ``scenes``: one sub-folder of ``out_dir`` each (named after
     the builtin or the YAML file), or ``out_dir`` itself for one agent. An unavailable agent is skipped (reported
     through ``on_skip(spec, error)``); the others still run. ``two_stage``: a mapping file, NAVSIM v2's two-stage
-    evaluation (:func:`~.evaluate_two_stage.evaluate_two_stage`, ``traffic`` reactive by default) instead."""
+    evaluation (:func:`~.evaluate_two_stage.evaluate_two_stage`, ``traffic`` reactive by default) instead. The
+    scorer object is chosen once here from ``metric_set`` / ``traffic`` (:func:`~.common.resolve_scorer`)."""
     from .evaluate import evaluate_agent
-    from .evaluate_two_stage import evaluate_two_stage
+    from .evaluate_two_stage import evaluate_two_stage, two_stage_scorer
+
+    if two_stage:
+        scorer, _ = two_stage_scorer(None, traffic or "reactive")
+    else:
+        scorer = resolve_scorer(None, metric_set)
 
     specs = list(specs)
     if checkpoint and len(specs) > 1:
@@ -53,11 +59,9 @@ def evaluate_agents(
                 on_skip(spec, e)
             continue
         if two_stage:
-            df = evaluate_two_stage(
-                agent, scenes, two_stage, out, split=split, traffic=traffic or "reactive", progress=progress
-            )
+            df = evaluate_two_stage(agent, scenes, two_stage, out, split=split, progress=progress, scorer=scorer)
         else:
-            df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True, metric_set=metric_set)
+            df = evaluate_agent(agent, scenes, out, split=split, progress=progress, verbose=True, scorer=scorer)
         run.evaluated.append(spec)
         if df.attrs.get("failures"):
             run.with_failures.append(spec)
