@@ -25,9 +25,9 @@ ego) into what NAVSIM v2.2's own two-stage pipeline reads, so that its metric ca
 * ``DATA/navhard_two_stage/sensor_blobs/<log>/<token>/CAM_*/<frame token>.jpg`` (the default
   ``synthetic_sensor_path``; one folder per synthetic scene: the history renderings of now2 and previous2 share
   frame tokens but are rendered per scene): the record's 4 history frames.
-* ``DATA/maps``: the GPKG of every original's world (``make_dataset.MapBuilder``) with the lane graph's speed
-  limits (``--speed-limits lane-graph``, default: the limits our reactive IDM traffic uses) or make_dataset's
-  15 / 10 m/s (``e2e``).
+* ``DATA/maps``: the GPKG of every original's world (``navsim_drivedpo.integrations.openscene_map.MapBuilder``)
+  with the lane graph's speed limits (``--speed-limits lane-graph``, default: the limits our reactive IDM traffic
+  uses) or ``drivedpo scenes export-navsim``'s 15 / 10 m/s (``e2e``).
 * the split ``<split>`` (``data_split: <split>``, ``reactive_all_mapping`` = the suite's
   ``two_stage_mapping.yaml``) and its scene filter (the originals as ``tokens``, ``include_synthetic_scenes: true``,
   the synthetic tokens as ``reactive_synthetic_initial_tokens``) added to the NAVSIM copy;
@@ -52,10 +52,10 @@ from typing import Dict, List, Sequence
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(os.path.dirname(HERE)))
 
-import make_dataset as md  # noqa: E402
+from navsim_drivedpo.integrations.openscene_logs import scene_to_log  # noqa: E402
+from navsim_drivedpo.integrations.openscene_map import LOCATION, MapBuilder  # noqa: E402
 
 SPLIT = "e2e_suite_two_stage"
 NUM_HISTORY, NUM_FUTURE = 4, 8
@@ -145,7 +145,7 @@ def main(argv: Sequence[str] = None) -> int:
     syn_scenes = syn_root / "synthetic_scene_pickles"
     for d in (logs_dir, syn_scenes, syn_root / "sensor_blobs"):
         d.mkdir(parents=True)
-    mb = md.MapBuilder()
+    mb = MapBuilder()
     grey: Dict = {}
     config = SensorConfig.build_all_sensors(include=list(range(NUM_HISTORY)))
     originals: List[str] = []
@@ -168,8 +168,8 @@ def main(argv: Sequence[str] = None) -> int:
         rb_ids, lights = ids[now_tok]
         log_name = f"{now.scene.scene_metadata.log_name}-{now_tok}"
         # previous first: the frames both records hold get the now record's sensor blobs
-        prev_frames = md.scene_to_log(prev, rb_ids, log_name, args.split, str(data), grey, lights)
-        now_frames = md.scene_to_log(now, rb_ids, log_name, args.split, str(data), grey, lights)
+        prev_frames = scene_to_log(prev, rb_ids, log_name, args.split, str(data), grey, lights)
+        now_frames = scene_to_log(now, rb_ids, log_name, args.split, str(data), grey, lights)
         frames = relink(prev_frames[:1] + now_frames, log_name)
         if frames[NUM_HISTORY]["token"] != now_tok or frames[NUM_HISTORY - 1]["token"] != prev_tok:
             raise RuntimeError(f"{now_tok}: the log's frames 3 / 4 are not previous / now")
@@ -189,7 +189,7 @@ def main(argv: Sequence[str] = None) -> int:
                 rec = load_scene(str(suite / entries[tok]["file"]))
                 if not entries[tok].get("frame_type") == "synthetic" or rec.scene.frames[NUM_HISTORY - 1].token != tok:
                     raise RuntimeError(f"{tok}: not a synthetic frame of the suite")
-                fdicts = md.scene_to_log(rec, rb_ids, f"{log_name}/{tok}", "", str(syn_root), grey, lights)
+                fdicts = scene_to_log(rec, rb_ids, f"{log_name}/{tok}", "", str(syn_root), grey, lights)
                 fdicts = fdicts[: NUM_HISTORY + NUM_FUTURE]
                 for f in fdicts:
                     f["log_name"] = log_name
@@ -198,7 +198,7 @@ def main(argv: Sequence[str] = None) -> int:
                 scene.scene_metadata = SceneMetadata(
                     log_name=log_name,
                     scene_token=tok,
-                    map_name=md.LOCATION,
+                    map_name=LOCATION,
                     initial_token=tok,
                     num_history_frames=NUM_HISTORY,
                     num_future_frames=NUM_FUTURE,

@@ -1,4 +1,5 @@
-"""A tiny two-stage split for NAVSIM v2.2's ``run_pdm_score.py``, on the logs of ``make_dataset.py`` (v2).
+"""A tiny two-stage split for NAVSIM v2.2's ``run_pdm_score.py``, on the logs of ``drivedpo scenes export-navsim
+--version v2``.
 
 NAVSIM v2.2's two-stage (pseudo closed-loop) evaluation scores original scenes (stage one) and synthetic follow-up
 scenes (stage two), and combines them through the split's ``reactive_all_mapping``: ``[original token, previous
@@ -113,7 +114,7 @@ def synthetic_scene(scene, name: str, lateral: float, original_final: str, origi
 
 def main(argv: Sequence[str] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", required=True, help="OPENSCENE_DATA_ROOT of make_dataset.py --navsim-version v2")
+    ap.add_argument("--data", required=True, help="OPENSCENE_DATA_ROOT of drivedpo scenes export-navsim --version v2")
     ap.add_argument("--navsim-root", required=True, help="the COPY of NAVSIM v2.2 that holds the split configs")
     ap.add_argument("--source-split", default="e2e_tiny_test")
     ap.add_argument("--lateral", type=float, nargs="+", default=[0.3, -0.3], help="one synthetic pair per value")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# docs/navsim.md's walk-through, run end to end on the tiny synthetic NAVSIM dataset of make_dataset.py:
+# docs/navsim.md's walk-through, run end to end on the tiny synthetic NAVSIM dataset of `drivedpo scenes export-navsim`:
 # NAVSIM v1.1's own scripts as docs/navsim.md writes them (only the split names, the paths and, on a machine
 # without a GPU, the trainer's accelerator / epochs differ), plus `drivedpo cache build` / `cache verify`.
 # Each step's command, exit code, wall time and printed PDMS go to $E2E_ROOT/walkthrough.md, its output to
@@ -17,51 +17,12 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 # Lightning uses bf16-mixed on the CPU); tiny epochs
 TRAIN_EXTRA="${TRAIN_EXTRA:-trainer.params.max_epochs=1 trainer.params.accelerator=cpu}"
 
-export NAVSIM_DEVKIT_ROOT
-export OPENSCENE_DATA_ROOT="$E2E_ROOT/data"
-export NUPLAN_MAPS_ROOT="$E2E_ROOT/data/maps"
-export NUPLAN_MAP_VERSION=nuplan-maps-v1.0
-export NAVSIM_EXP_ROOT="$E2E_ROOT/exp"
-export PYTHONPATH="$NAVSIM_DEVKIT_ROOT:$NUPLAN_DEVKIT_ROOT"
-export PATH="$VENV/bin:$PATH"
-export HYDRA_FULL_ERROR=1
-
-LOGS="$E2E_ROOT/logs"
-SUMMARY="$E2E_ROOT/walkthrough.md"
-rm -rf "$NAVSIM_EXP_ROOT" "$LOGS"
-mkdir -p "$NAVSIM_EXP_ROOT" "$LOGS"
-FAILED=0
-VERSIONS=$(python - <<'PY'
-import platform, os, torch, pytorch_lightning, hydra, ray, setuptools
-print(f"Python {platform.python_version()}, torch {torch.__version__}, pytorch-lightning {pytorch_lightning.__version__}, "
-      f"hydra-core {hydra.__version__}, ray {ray.__version__}, setuptools {setuptools.__version__}, {os.cpu_count()} cores")
-PY
-)
-{
-    echo "# NAVSIM v1.1 walk-through on the tiny synthetic dataset"
-    echo
-    echo "$(date -u +%Y-%m-%dT%H:%M:%SZ), $VERSIONS"
-    echo
-    echo "| step | exit | wall [s] | printed |"
-    echo "| --- | --- | --- | --- |"
-} > "$SUMMARY"
-
-step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
-    local name="$1" cmd="$2" t0 rc wall printed
-    echo "== $name: $cmd" | tee -a "$LOGS/commands.txt"
-    t0=$(date +%s.%N)
-    (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
-    rc=$?
-    wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*\|split_tokens: [0-9]* tokens of [^ ]*\|^OK: .*\|^INVALID: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
-    echo "   exit $rc, ${wall} s: $printed"
-    echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
-    [ "$rc" = 0 ] || FAILED=1
-    return $rc
-}
+TITLE="NAVSIM v1.1 walk-through on the tiny synthetic dataset"
+PRINTED='Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity: .*\|split_tokens: [0-9]* tokens of [^ ]*\|^OK: .*\|^INVALID: .*'
+source "$HERE/walkthrough_lib.sh"
 
 cp "$VOCAB_SRC" "$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy"
-step 0_dataset "python $HERE/make_dataset.py --out \$OPENSCENE_DATA_ROOT --navsim-root \$NAVSIM_DEVKIT_ROOT"
+step 0_dataset "drivedpo scenes export-navsim --version v1.1 --out \$OPENSCENE_DATA_ROOT --navsim-root \$NAVSIM_DEVKIT_ROOT"
 
 step 1_metric_cache_train 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_metric_caching.py train_test_split=e2e_tiny_trainval \
     cache.cache_path=$NAVSIM_EXP_ROOT/metric_cache_navtrain'
@@ -120,12 +81,4 @@ t = next(iter(pred.values()))
 print(\"submission: keys\", sorted(sub), \"-\", len(pred), \"trajectories of\", t.poses.shape, \"poses at\", t.trajectory_sampling.interval_length, \"s\")
 " $NAVSIM_EXP_ROOT'
 
-{
-    echo
-    echo "Checkpoints: stage 1 \`${CK1#$E2E_ROOT/}\`, stage 2 \`${CK2#$E2E_ROOT/}\` (under \$E2E_ROOT)."
-    echo "Stage 2's composed config: $(grep -h "init_checkpoint_path\|^  loss" "$NAVSIM_EXP_ROOT"/drivedpo_stage2_dpo/*/code/hydra/config.yaml 2>/dev/null | sed 's/^ *//' | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | paste -sd ';' -)"
-    echo
-    echo "The commands as run (checkpoint paths expanded): logs/commands.txt; each step's output: logs/<step>.log."
-} >> "$SUMMARY"
-cat "$SUMMARY"
-exit $FAILED
+finish

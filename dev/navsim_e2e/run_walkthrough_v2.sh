@@ -1,66 +1,27 @@
 #!/usr/bin/env bash
 # The NAVSIM v2.2 walk-through (docs/navsim_v2.md), run end to end on the tiny synthetic dataset of
-# `make_dataset.py --navsim-version v2`: NAVSIM v2.2's own scripts (run_metric_caching.py, run_training.py stage 1 and
+# `drivedpo scenes export-navsim --version v2`: NAVSIM v2.2's own scripts (run_metric_caching.py, run_training.py stage 1 and
 # stage 2, run_pdm_score_one_stage.py, run_create_submission_pickle.py), unchanged, plus `drivedpo cache build
-# --metric-set v2` / `cache verify` / `submit --check` and two checks of our EPDMS against NAVSIM's (check_parity_v2.py
+# --metric-set v2` / `cache verify` / `submit --check` and two checks of our EPDMS against NAVSIM's (check_parity.py --navsim-version v2
 # on sampled anchors, compare_csv_v2.py on the agent's own trajectories). Each step's command, exit code, wall time
 # and printed numbers go to $E2E_ROOT/walkthrough.md, its output to $E2E_ROOT/logs/. Usage (README.md beside this):
-#   NAVSIM_DEVKIT_ROOT=/work/navsim_e2e_v2/navsim NUPLAN_DEVKIT_ROOT=/work/navsim_ref/nuplan-devkit \
-#   VENV=/work/navsim_ref/venv E2E_ROOT=/work/navsim_e2e_v2/run bash dev/navsim_e2e/run_walkthrough_v2.sh
+#   NAVSIM_DEVKIT_ROOT=$E2E_V2/navsim NUPLAN_DEVKIT_ROOT=$REF/nuplan-devkit VENV=$REF/venv E2E_ROOT=$E2E_V2/run \
+#   VOCAB_SRC=$DATA/navtrain_vocab_8192.npy bash dev/navsim_e2e/run_walkthrough_v2.sh
 set -u
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 : "${NAVSIM_DEVKIT_ROOT:?a COPY of NAVSIM v2.2 (the folder holding navsim/; git archive tags/v2.2 navsim)}"
 : "${NUPLAN_DEVKIT_ROOT:?nuplan-devkit (the folder holding nuplan/)}"
 : "${VENV:?the environment with the requirements of NAVSIM, the package and drivedpo}"
-E2E_ROOT="${E2E_ROOT:-/work/navsim_e2e_v2/run}"
-VOCAB_SRC="${VOCAB_SRC:-$HERE/../../../shared/data/navtrain_vocab_8192.npy}"
+: "${E2E_ROOT:?a folder for the dataset, the outputs of NAVSIM and the logs (outside the checkout)}"
+: "${VOCAB_SRC:?the 8192-anchor vocabulary navtrain_vocab_8192.npy (GTRS traj_final/8192.npy, see docs/navsim.md)}"
 # no GPU here: NAVSIM's trainer defaults to accelerator=gpu (strategy ddp, precision 16-mixed -> Lightning uses
 # bf16-mixed on CPU); tiny epochs
 TRAIN_EXTRA="${TRAIN_EXTRA:-trainer.params.max_epochs=1 trainer.params.accelerator=cpu}"
 PARITY_SAMPLE="${PARITY_SAMPLE:-64}"
 
-export NAVSIM_DEVKIT_ROOT
-export OPENSCENE_DATA_ROOT="$E2E_ROOT/data"
-export NUPLAN_MAPS_ROOT="$E2E_ROOT/data/maps"
-export NUPLAN_MAP_VERSION=nuplan-maps-v1.0
-export NAVSIM_EXP_ROOT="$E2E_ROOT/exp"
-export PYTHONPATH="$NAVSIM_DEVKIT_ROOT:$NUPLAN_DEVKIT_ROOT"
-export PATH="$VENV/bin:$PATH"
-export HYDRA_FULL_ERROR=1
-
-LOGS="$E2E_ROOT/logs"
-SUMMARY="$E2E_ROOT/walkthrough.md"
-rm -rf "$NAVSIM_EXP_ROOT" "$LOGS"
-mkdir -p "$NAVSIM_EXP_ROOT" "$LOGS"
-FAILED=0
-VERSIONS=$(python - <<'PY'
-import platform, os, torch, pytorch_lightning, hydra, ray, setuptools
-print(f"Python {platform.python_version()}, torch {torch.__version__}, pytorch-lightning {pytorch_lightning.__version__}, "
-      f"hydra-core {hydra.__version__}, ray {ray.__version__}, setuptools {setuptools.__version__}, {os.cpu_count()} cores")
-PY
-)
-{
-    echo "# NAVSIM v2.2 walk-through on the tiny synthetic dataset"
-    echo
-    echo "$(date -u +%Y-%m-%dT%H:%M:%SZ), $VERSIONS"
-    echo
-    echo "| step | exit | wall [s] | printed |"
-    echo "| --- | --- | --- | --- |"
-} > "$SUMMARY"
-
-step() {  # step NAME 'COMMAND' (evaluated by bash, so the quoting is the docs')
-    local name="$1" cmd="$2" t0 rc wall printed
-    echo "== $name: $cmd" | tee -a "$LOGS/commands.txt"
-    t0=$(date +%s.%N)
-    (cd "$E2E_ROOT" && eval "$cmd") > "$LOGS/$name.log" 2>&1
-    rc=$?
-    wall=$(python -c "print(f'{$(date +%s.%N) - $t0:.0f}')")
-    printed=$(grep -ho "Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*\|two-stage: .*\|Final extended pdm score of valid results: [0-9.]*\|wrote [0-9]* synthetic scenes [^;]*\|wrote [0-9]* original and [0-9]* synthetic scenes [^;]*\|generated [0-9]* scenes into [^ ]*\|compare two-stage: .*\|max |diff| per metric: .*\|^extended_pdm_score_[a-z_]*:\{0,1\} .*\|swap [a-z ]*: .*" "$LOGS/$name.log" | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | awk '!seen[$0]++' | paste -sd ';' -)
-    echo "   exit $rc, ${wall} s: $printed"
-    echo "| $name | $rc | $wall | ${printed//|/\\|} |" >> "$SUMMARY"
-    [ "$rc" = 0 ] || FAILED=1
-    return $rc
-}
+TITLE="NAVSIM v2.2 walk-through on the tiny synthetic dataset"
+PRINTED='Final average score of valid results: [0-9.]*\|Completed dataset caching[^.]*\|cache build .*anchor-scenes/s\|cache verify .*: [A-Z]*\|Your submission filed was saved to [^ ]*\|Num training samples: [0-9]*\|train/loss_epoch=[0-9.]*\|Number of successful scenarios: [0-9]*\|Number of failed scenarios: [0-9]*\|wrote [0-9]* scenes[^,]*\|submission: keys.*\|parity v2: .*\|compare v2: .*\|average_all_frames: .*\|^OK: .*\|^FAIL.*\|TypeError: .*\|two-stage: .*\|Final extended pdm score of valid results: [0-9.]*\|wrote [0-9]* synthetic scenes [^;]*\|wrote [0-9]* original and [0-9]* synthetic scenes [^;]*\|generated [0-9]* scenes into [^ ]*\|compare two-stage: .*\|max |diff| per metric: .*\|^extended_pdm_score_[a-z_]*:\{0,1\} .*\|swap [a-z ]*: .*'
+source "$HERE/walkthrough_lib.sh"
 
 newest() { ls -t $1 2>/dev/null | head -1; }
 # the CSV's average row (NAVSIM's columns), for the summary
@@ -88,7 +49,7 @@ print('two-stage:', ', '.join(f'{k} {float(rows[k][\"score\"]):.4f}' for k in ke
 }
 
 cp "$VOCAB_SRC" "$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy"
-step 0_dataset "python $HERE/make_dataset.py --out \$OPENSCENE_DATA_ROOT --navsim-root \$NAVSIM_DEVKIT_ROOT --navsim-version v2"
+step 0_dataset "drivedpo scenes export-navsim --version v2 --out \$OPENSCENE_DATA_ROOT --navsim-root \$NAVSIM_DEVKIT_ROOT"
 
 # v2.2: the cache folder is `metric_cache_path` (default_dataset_paths.yaml), v1.1's was `cache.cache_path`
 step 1_metric_cache_train 'python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_metric_caching.py train_test_split=e2e_tiny_trainval \
@@ -100,7 +61,7 @@ step 2_cache_build 'drivedpo cache build --anchors $NAVSIM_EXP_ROOT/navtrain_voc
     --navsim-metric-cache $NAVSIM_EXP_ROOT/metric_cache_navtrain --metric-set v2 --out $NAVSIM_EXP_ROOT/drivedpo_epdms_navtrain'
 step 2_cache_verify 'drivedpo cache verify $NAVSIM_EXP_ROOT/drivedpo_epdms_navtrain'
 # our cache against NAVSIM v2.2's own pdm_score (one stage, human filter, log replay), sampled anchors per scene
-step 2_cache_parity "python $HERE/check_parity_v2.py --metric-cache \$NAVSIM_EXP_ROOT/metric_cache_navtrain \
+step 2_cache_parity "python $HERE/check_parity.py --navsim-version v2 --metric-cache \$NAVSIM_EXP_ROOT/metric_cache_navtrain \
     --pdms-cache \$NAVSIM_EXP_ROOT/drivedpo_epdms_navtrain --anchors \$NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy --sample $PARITY_SAMPLE"
 # the test split's cache too: for step 7 (our EPDMS of the agent's own trajectories)
 step 2_cache_build_test 'drivedpo cache build --anchors $NAVSIM_EXP_ROOT/navtrain_vocab_8192.npy \
@@ -262,13 +223,4 @@ step 9_submit_check_suite "drivedpo submit --check $(newest "$NAVSIM_EXP_ROOT/dr
     --two-stage $SUITE/two_stage_mapping.yaml --scenes $SUITE"
 fi
 
-{
-    echo
-    echo "Checkpoints: stage 1 \`${CK1#$E2E_ROOT/}\`, stage 2 \`${CK2#$E2E_ROOT/}\` (under \$E2E_ROOT)."
-    echo "Stage 2's composed config: $(grep -h "init_checkpoint_path\|^  loss" "$NAVSIM_EXP_ROOT"/drivedpo_stage2_dpo/*/code/hydra/config.yaml 2>/dev/null | sed 's/^ *//' | sed "s|$E2E_ROOT|\$E2E_ROOT|g" | paste -sd ';' -)"
-    echo "6_submission_navtest_filter is expected to exit 1 (NAVSIM v2.2's own limitation, docs/navsim_v2.md)."
-    echo
-    echo "The commands as run (checkpoint paths expanded): logs/commands.txt; each step's output: logs/<step>.log."
-} >> "$SUMMARY"
-cat "$SUMMARY"
-exit $FAILED
+finish "6_submission_navtest_filter is expected to exit 1 (NAVSIM v2.2's own limitation, docs/navsim_v2.md)."

@@ -8,7 +8,7 @@ Run it where NAVSIM v1.1 is importable (installed, or its checkout and nuplan-de
     python dev/navsim_e2e/split_tokens.py private_test_e2e --out private_test_e2e_tokens.txt
 
 ``split``: the name of a config in NAVSIM's ``config/common/train_test_split/`` (``navtest``, ``private_test_e2e``,
-``warmup_test_e2e``, or one added to the checkout such as ``make_dataset.py``'s ``e2e_tiny_test``).
+``warmup_test_e2e``, or one added to the checkout such as ``drivedpo scenes export-navsim``'s ``e2e_tiny_test``).
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
-"""``drivedpo scenes generate|show|import-json|export-json``."""
+"""``drivedpo scenes generate|show|import-json|export-json|export-navsim``."""
 
 from __future__ import annotations
 
+import os
 import time
 
-from .arg_types import positive_int
+from .arg_types import non_negative_int, positive_int
 from .exit_codes import OK
 
 
@@ -74,6 +75,48 @@ def _cmd_export_json(a) -> int:
     return OK
 
 
+def _cmd_export_navsim(a) -> int:
+    from ..integrations.navsim_export import export_navsim
+
+    fams = [f for x in a.families for f in x.split(",") if f]
+    manifest = export_navsim(
+        a.out,
+        a.navsim_root,
+        a.version,
+        fams,
+        a.train,
+        a.val,
+        a.test,
+        a.seed,
+        split_configs=not a.no_split_configs,
+        log=lambda line: print(line, flush=True),
+    )
+    print(f"wrote {len(manifest['scenes'])} scenes, map {os.path.join(os.path.abspath(a.out), 'maps')}")
+    return OK
+
+
+def _register_export_navsim(sc) -> None:
+    from ..integrations.navsim_export import DEFAULT_FAMILIES
+    from ..integrations.navsim_splits import NAVSIM_VERSIONS
+
+    x = sc.add_parser(
+        "export-navsim",
+        help="write a tiny NAVSIM dataset (OpenScene logs, sensor blobs, nuPlan GPKG maps) of synthetic scenes",
+        description="Generate synthetic scenes and write them as a NAVSIM dataset that NAVSIM's own scripts read "
+        "(docs/navsim.md, docs/navsim_v2.md). Needs geopandas, pyogrio, shapely and pillow.",
+    )
+    x.add_argument("--version", choices=NAVSIM_VERSIONS, default="v1.1", help="NAVSIM version (default v1.1)")
+    x.add_argument("--out", required=True, help="dataset root (OPENSCENE_DATA_ROOT; maps in OUT/maps)")
+    x.add_argument("--navsim-root", required=True, help="a COPY of NAVSIM (log names; split configs added)")
+    x.add_argument("--families", nargs="+", default=list(DEFAULT_FAMILIES), help="space or comma separated")
+    x.add_argument("--train", type=non_negative_int, default=1, help="train scenes per family")
+    x.add_argument("--val", type=non_negative_int, default=1, help="val scenes (NAVSIM val_logs) in all")
+    x.add_argument("--test", type=non_negative_int, default=1, help="test scenes per family")
+    x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--no-split-configs", action="store_true", help="do not add the split YAMLs to --navsim-root")
+    x.set_defaults(func=_cmd_export_navsim)
+
+
 def register(sub) -> None:
     sc = sub.add_parser("scenes", help="generate, inspect, import and export scenes")
     sc = sc.add_subparsers(dest="scenes_command", required=True, metavar="SUBCOMMAND")
@@ -114,3 +157,4 @@ def register(sub) -> None:
     e.add_argument("--out", required=True)
     e.add_argument("--force", action="store_true", help="overwrite an existing output file (never an input)")
     e.set_defaults(func=_cmd_export_json)
+    _register_export_navsim(sc)

@@ -1,9 +1,8 @@
-"""dev/navsim_e2e/make_dataset.py writes a dataset that NAVSIM v1.1 itself reads: its SceneLoader (all sensors),
+"""``drivedpo scenes export-navsim`` writes a dataset that NAVSIM v1.1 itself reads: its SceneLoader (all sensors),
 nuPlan's GPKG map API and NAVSIM's MetricCacheProcessor (PDM-Closed on the map). Needs the real NAVSIM v1.1 +
 nuplan-devkit (DRIVEDPO_NAVSIM_ROOT / DRIVEDPO_NUPLAN_ROOT, see README) and geopandas / pyogrio; skipped otherwise.
 The full walk-through (NAVSIM's four scripts) is dev/navsim_e2e/run_walkthrough.sh."""
 
-import importlib.util
 import os
 from pathlib import Path
 
@@ -11,14 +10,14 @@ import numpy as np
 import pytest
 import shapely
 
+from navsim_drivedpo.cli.main import main as drivedpo
 from navsim_drivedpo.common.dataclasses import USING_NAVSIM
+from navsim_drivedpo.integrations.openscene_map import LOCATIONS
 
 pytestmark = [
     pytest.mark.navsim,
     pytest.mark.skipif(not USING_NAVSIM, reason="NAVSIM v1.1 not importable (set DRIVEDPO_NAVSIM_ROOT, see README)"),
 ]
-
-TOOL = Path(__file__).resolve().parents[2] / "dev" / "navsim_e2e" / "make_dataset.py"
 
 
 def _navsim_root() -> str:
@@ -30,13 +29,10 @@ def _navsim_root() -> str:
 def test_tiny_dataset_reads_back_through_navsim(tmp_path, monkeypatch):
     pytest.importorskip("geopandas")
     pytest.importorskip("pyogrio")
-    spec = importlib.util.spec_from_file_location("navsim_e2e_make_dataset", TOOL)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
     out = tmp_path / "data"
-    argv = ["--out", str(out), "--navsim-root", _navsim_root(), "--no-split-configs"]
-    assert tool.main(argv + ["--families", "lead_braking", "intersection", "--val", "0", "--test", "0"]) == 0
-    for loc, version in tool.LOCATIONS.items():
+    argv = ["scenes", "export-navsim", "--out", str(out), "--navsim-root", _navsim_root(), "--no-split-configs"]
+    assert drivedpo(argv + ["--families", "lead_braking", "intersection", "--val", "0", "--test", "0"]) == 0
+    for loc, version in LOCATIONS.items():
         assert (out / "maps" / loc / version / "map.gpkg").is_file()
 
     from nuplan.common.maps.maps_datatypes import SemanticMapLayer

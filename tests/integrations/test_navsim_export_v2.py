@@ -1,4 +1,4 @@
-"""dev/navsim_e2e/make_dataset.py --navsim-version v2: the tiny dataset for NAVSIM v2.2's own scripts
+"""``drivedpo scenes export-navsim --version v2``: the tiny dataset for NAVSIM v2.2's own scripts
 (dev/navsim_e2e/run_walkthrough_v2.sh, docs/navsim_v2.md).
 
 Without NAVSIM: the v2 split configs (SceneFilter's synthetic-scene fields, the adjacent-scene test filter) and the
@@ -6,6 +6,7 @@ traffic lights of the logs (map lane-connector ids). With geopandas / pyogrio: a
 logs and sensors checked. With NAVSIM v2.2 importable (DRIVEDPO_NAVSIM_ROOT = a v2.2 copy, see
 dev/navsim_e2e/README.md): v2.2's own SceneFilter / SceneLoader read it back, two adjacent scenes per test log."""
 
+import hashlib
 import importlib.util
 import os
 import pickle
@@ -15,15 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-TOOL = Path(__file__).resolve().parents[2] / "dev" / "navsim_e2e" / "make_dataset.py"
-LOG_SPLIT = "navsim/planning/script/config/training/default_train_val_test_log_split.yaml"
+from navsim_drivedpo.cli.main import main as drivedpo
+from navsim_drivedpo.integrations import navsim_splits, openscene_logs
+from navsim_drivedpo.integrations.openscene_map import LOCATION, LOCATIONS
 
-
-def _tool():
-    spec = importlib.util.spec_from_file_location("navsim_e2e_make_dataset_v2", TOOL)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    return tool
+DEV = Path(__file__).resolve().parents[2] / "dev" / "navsim_e2e"
+LOG_SPLIT = navsim_splits.LOG_SPLIT
 
 
 def _fake_navsim_root(tmp_path) -> Path:
@@ -45,10 +43,9 @@ def _yaml(path: Path):
 
 
 def test_v2_split_configs(tmp_path):
-    tool = _tool()
     root = _fake_navsim_root(tmp_path)
     d = root / "navsim/planning/script/config/common/train_test_split"
-    written = tool.write_split_configs(str(root), "v2")
+    written = navsim_splits.write_split_configs(str(root), "v2")
     assert len(written) == 4
     assert _yaml(d / "e2e_tiny_trainval.yaml")["defaults"] == [{"scene_filter": "e2e_tiny"}]
     assert _yaml(d / "e2e_tiny_test.yaml")["defaults"] == [{"scene_filter": "e2e_tiny_adjacent"}]
@@ -60,37 +57,37 @@ def test_v2_split_configs(tmp_path):
         # [] and not null: run_create_submission_pickle.py iterates reactive_tokens_stage_two (None for null)
         assert f["reactive_synthetic_initial_tokens"] == [] and f["non_reactive_synthetic_initial_tokens"] == []
     # v1.1 unchanged: one filter, 14-frame scenes, no v2 fields
-    tool.write_split_configs(str(root), "v1.1")
+    navsim_splits.write_split_configs(str(root), "v1.1")
     v1 = _yaml(d / "scene_filter/e2e_tiny.yaml")
     assert "include_synthetic_scenes" not in v1 and v1["num_future_frames"] == 10
     assert _yaml(d / "e2e_tiny_test.yaml")["defaults"] == [{"scene_filter": "e2e_tiny"}]
 
 
 def test_traffic_lights_use_map_lane_connector_ids():
-    tool = _tool()
-    frame = types.SimpleNamespace(traffic_lights=[("lc_ego_straight", True), ("lc_cross", False)])
-    assert tool._traffic_lights(frame, None) == []  # v1.1: not scored, not written
-    assert tool._traffic_lights(frame, {"lc_ego_straight": 81, "lc_cross": 84}) == [(81, True), (84, False)]
-    with pytest.raises(ValueError, match="lc_cross"):
-        tool._traffic_lights(frame, {"lc_ego_straight": 81})
+    frame = types.SimpleNamespace(token="f0", traffic_lights=[("lc_ego_straight", True), ("lc_cross", False)])
+    lights = openscene_logs.traffic_lights
+    assert lights(frame, None) == []  # v1.1: not scored, not written
+    assert lights(frame, {"lc_ego_straight": 81, "lc_cross": 84}) == [(81, True), (84, False)]
+    with pytest.raises(ValueError, match="frame f0: traffic_lights: 'lc_cross' is not a lane connector"):
+        lights(frame, {"lc_ego_straight": 81})
 
 
-def _write_dataset(tmp_path, tool):
+def _write_dataset(tmp_path):
     pytest.importorskip("geopandas")
     pytest.importorskip("pyogrio")
     root = _fake_navsim_root(tmp_path)
     out = tmp_path / "data"
-    argv = ["--out", str(out), "--navsim-root", str(root), "--navsim-version", "v2"]
-    assert tool.main(argv + ["--families", "intersection", "--val", "0", "--train", "1", "--test", "1"]) == 0
+    argv = ["scenes", "export-navsim", "--out", str(out), "--navsim-root", str(root), "--version", "v2"]
+    assert drivedpo(argv + ["--families", "intersection", "--val", "0", "--train", "1", "--test", "1"]) == 0
     return root, out
 
 
+@pytest.mark.slow
 def test_v2_dataset_logs_lights_and_fifth_frame_sensors(tmp_path):
-    tool = _tool()
-    _, out = _write_dataset(tmp_path, tool)
+    _, out = _write_dataset(tmp_path)
     import pyogrio
 
-    gpkg = out / "maps" / tool.LOCATION / tool.LOCATIONS[tool.LOCATION] / "map.gpkg"
+    gpkg = out / "maps" / LOCATION / LOCATIONS[LOCATION] / "map.gpkg"
     connectors = {int(f) for f in pyogrio.read_dataframe(gpkg, layer="lane_connectors", fid_as_index=True).index}
     for split in ("e2e_tiny_trainval", "e2e_tiny_test"):
         (log,) = sorted((out / "navsim_logs" / split).iterdir())
@@ -106,6 +103,30 @@ def test_v2_dataset_logs_lights_and_fifth_frame_sensors(tmp_path):
             assert (blobs / "CAM_F0" / f"{frames[k]['token']}.jpg").is_file()
 
 
+def _sha256_tree(root: Path) -> dict:
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in root.rglob("*")
+        if p.is_file()
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", ["v1.1", "v2"])
+def test_export_is_reproducible_byte_for_byte(tmp_path, version):
+    """The same options write the same files (pickles, sensor blobs, GPKG maps with their fixed timestamp)."""
+    pytest.importorskip("geopandas")
+    pytest.importorskip("pyogrio")
+    trees = []
+    for k in range(2):
+        root = _fake_navsim_root(tmp_path / str(k))
+        out = tmp_path / str(k) / "data"
+        argv = ["scenes", "export-navsim", "--out", str(out), "--navsim-root", str(root), "--version", version]
+        assert drivedpo(argv + ["--families", "intersection", "--val", "0", "--test", "0", "--no-split-configs"]) == 0
+        trees.append(_sha256_tree(out))
+    assert len(trees[0]) > 30 and trees[0] == trees[1]
+
+
 def _navsim_v2():
     try:
         from navsim.common.dataclasses import SceneFilter
@@ -118,8 +139,7 @@ def _navsim_v2():
 def test_v2_dataset_reads_back_through_navsim_v2(tmp_path, monkeypatch):
     if _navsim_v2() is None:
         pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see dev/navsim_e2e)")
-    tool = _tool()
-    root, out = _write_dataset(tmp_path, tool)
+    root, out = _write_dataset(tmp_path)
     from navsim.common.dataclasses import SceneFilter, SensorConfig
     from navsim.common.dataloader import SceneLoader
 
@@ -150,10 +170,9 @@ def test_two_stage_split_reads_back_through_navsim_v2(tmp_path, monkeypatch):
     """dev/navsim_e2e/make_two_stage_v2.py: synthetic pairs that NAVSIM v2.2's SceneLoader loads as stage two."""
     if _navsim_v2() is None:
         pytest.skip("NAVSIM v2.2 not importable (DRIVEDPO_NAVSIM_ROOT = a NAVSIM v2.2 copy, see dev/navsim_e2e)")
-    tool = _tool()
-    root, out = _write_dataset(tmp_path, tool)
+    root, out = _write_dataset(tmp_path)
     monkeypatch.setattr("navsim.common.dataclasses.NUPLAN_MAPS_ROOT", str(out / "maps"))
-    spec = importlib.util.spec_from_file_location("navsim_e2e_two_stage", TOOL.parent / "make_two_stage_v2.py")
+    spec = importlib.util.spec_from_file_location("navsim_e2e_two_stage", DEV / "make_two_stage_v2.py")
     two = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(two)
     assert two.main(["--data", str(out), "--navsim-root", str(root)]) == 0
@@ -189,17 +208,18 @@ def test_two_stage_split_reads_back_through_navsim_v2(tmp_path, monkeypatch):
 
 
 def test_v2_check_tools_follow_the_v2_metric_set():
-    """check_parity_v2.py / compare_csv_v2.py compare NAVSIM's columns named by scoring.metric_sets.V2; the CSV
-    check's score is the v2 EPDMS without EC, and NAVSIM's (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16 with it."""
-    from navsim_drivedpo.scoring.metric_sets import V2
+    """check_parity.py (both versions) / compare_csv_v2.py compare NAVSIM's columns named by the metric sets; the
+    CSV check's score is the v2 EPDMS without EC, and NAVSIM's (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16 with it."""
+    from navsim_drivedpo.scoring.metric_sets import V1_1, V2
 
     tools = {}
-    for name in ("check_parity_v2", "compare_csv_v2"):
-        spec = importlib.util.spec_from_file_location(f"navsim_e2e_{name}", TOOL.parent / f"{name}.py")
+    for name in ("check_parity", "compare_csv_v2"):
+        spec = importlib.util.spec_from_file_location(f"navsim_e2e_{name}", DEV / f"{name}.py")
         tools[name] = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(tools[name])
     assert dict(tools["compare_csv_v2"].METRICS) == V2.navsim_names
-    assert dict(tools["check_parity_v2"].METRICS) == {**V2.navsim_names, "epdms": "score"}
+    assert dict(tools["check_parity"].METRICS["v2"]) == {**V2.navsim_names, "epdms": "score"}
+    assert dict(tools["check_parity"].METRICS["v1.1"]) == {**V1_1.navsim_names, "pdms": "score"}
     rng = np.random.default_rng(0)
     score = tools["compare_csv_v2"].score_with_ec
     for _ in range(50):
