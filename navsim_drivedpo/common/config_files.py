@@ -60,6 +60,7 @@ _SAFE_SCALAR_TAGS = frozenset(_TAG + t for t in ("str", "int", "float", "bool", 
 _MAP_TAG = _TAG + "map"
 _SEQ_TAG = _TAG + "seq"
 _MERGE_TAG = _TAG + "merge"
+_STR_TAG = _TAG + "str"
 
 
 class _Merge:
@@ -114,37 +115,30 @@ def _slot_path(parent: "_Frame", slot: Any) -> str:
     return _join(parent.path, "<<" if slot is _MERGE else slot)
 
 
-def parse_yaml_text(
-    text: str, error: ErrorFactory, max_nodes: int = CONFIG_MAX_NODES, max_depth: int = CONFIG_MAX_DEPTH
-) -> Any:
-    """The one document of YAML ``text`` as plain Python objects (dict / list / scalars), built from the parser's
-    events with the bounds of the module docstring; ``error(key_path, reason)`` raised on any failure."""
-    import yaml
-    from yaml import events as ev
+class _YamlBuilder:
+    """Plain Python objects built from PyYAML parser events, within the node and depth bounds; every failure is
+    ``error(key_path, reason)``. One instance per document: :func:`parse_yaml_text` feeds it the events."""
 
-    loader_cls = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    resolver = yaml.resolver.Resolver()
-    implicit_first = resolver.yaml_implicit_resolvers  # first character -> resolvers ("" for the empty scalar)
-    shortcut = None not in implicit_first  # (a resolver for any first character: every plain scalar is resolved)
-    constructor = yaml.constructor.SafeConstructor()
-    scalar_constructors = yaml.constructor.SafeConstructor.yaml_constructors
-    str_tag = _TAG + "str"
-    MappingStart, SequenceStart, ScalarEv, AliasEv = (
-        ev.MappingStartEvent,
-        ev.SequenceStartEvent,
-        ev.ScalarEvent,
-        ev.AliasEvent,
-    )
-    CollectionEnd, DocumentStart = (ev.MappingEndEvent, ev.SequenceEndEvent), ev.DocumentStartEvent
+    def __init__(self, yaml, error: ErrorFactory, max_nodes: int, max_depth: int):
+        self.yaml = yaml
+        self.error = error
+        self.max_nodes = max_nodes
+        self.max_depth = max_depth
+        self.resolver = yaml.resolver.Resolver()
+        # first character -> resolvers ("" for the empty scalar)
+        self.implicit_first = self.resolver.yaml_implicit_resolvers
+        # (a resolver for any first character: every plain scalar is resolved)
+        self.shortcut = None not in self.implicit_first
+        self.constructor = yaml.constructor.SafeConstructor()
+        self.scalar_constructors = yaml.constructor.SafeConstructor.yaml_constructors
+        self.stack: List[_Frame] = []
+        self.anchors: Dict[str, tuple] = {}  # anchor -> (object, expanded node count)
+        self.nodes = 0
+        self.documents = 0
+        self.root: Any = None
 
-    loader = loader_cls(text)
-    stack: List[_Frame] = []
-    anchors: Dict[str, tuple] = {}  # anchor -> (object, expanded node count)
-    nodes = 0
-    documents = 0
-    root: Any = None
-
-    def child_path() -> str:  # the key path of the node the next event builds (only for messages)
+    def child_path(self) -> str:  # the key path of the node the next event builds (only for messages)
+        stack = self.stack
         if not stack:
             return "<document>"
         top = stack[-1]
@@ -152,38 +146,39 @@ def parse_yaml_text(
             return _slot_path(top, len(top.obj))
         return top.path if top.key is _NO_KEY else _slot_path(top, top.key)
 
-    def scalar(e) -> Any:
+    def scalar(self, e) -> Any:
+        yaml = self.yaml
         tag = e.tag
         if tag is None or tag == "!":
             value = e.value
-            if not e.implicit[0] or (shortcut and value and value[0] not in implicit_first):
+            if not e.implicit[0] or (self.shortcut and value and value[0] not in self.implicit_first):
                 return value  # quoted, or a plain scalar no implicit type starts with: a string
-            tag = resolver.resolve(yaml.ScalarNode, value, e.implicit)
+            tag = self.resolver.resolve(yaml.ScalarNode, value, e.implicit)
         elif tag not in _SAFE_SCALAR_TAGS:
-            raise error(
-                child_path(),
+            raise self.error(
+                self.child_path(),
                 f"line {e.start_mark.line + 1}: tag {_tag_name(e.tag)!r} is not read (config files are data)",
             )
-        if tag == str_tag:
+        if tag == _STR_TAG:
             return e.value
         if tag == _MERGE_TAG:
             return _MERGE
         try:
-            return scalar_constructors[tag](constructor, yaml.ScalarNode(tag, e.value, style=e.style))
+            return self.scalar_constructors[tag](self.constructor, yaml.ScalarNode(tag, e.value, style=e.style))
         except (yaml.YAMLError, ValueError, TypeError, OverflowError) as x:
-            raise error(
-                child_path(), f"line {e.start_mark.line + 1}: bad {tag[len(_TAG) :]} {e.value!r} ({x})"
+            raise self.error(
+                self.child_path(), f"line {e.start_mark.line + 1}: bad {tag[len(_TAG) :]} {e.value!r} ({x})"
             ) from None
 
-    def attach(value: Any, line: int) -> None:
-        nonlocal root
-        if not stack:
-            root = value
+    def attach(self, value: Any, line: int) -> None:
+        if not self.stack:
+            self.root = value
             return
-        top = stack[-1]
+        top = self.stack[-1]
         if not top.is_map:
             top.obj.append(value)
             return
+        error = self.error
         if top.key is _NO_KEY:  # value is a key
             if value is _MERGE:
                 top.key = _MERGE
@@ -203,63 +198,97 @@ def parse_yaml_text(
             top.obj[top.key] = value
         top.key = _NO_KEY
 
-    def too_many(line: int) -> Exception:
-        return error(child_path(), f"line {line}: more than {max_nodes} nodes (aliases count as the nodes they repeat)")
+    def count(self, n: int, line: int) -> None:
+        """``n`` more nodes (an alias: the nodes it repeats), refused beyond ``max_nodes``."""
+        self.nodes += n
+        if self.nodes > self.max_nodes:
+            raise self.error(
+                self.child_path(),
+                f"line {line}: more than {self.max_nodes} nodes (aliases count as the nodes they repeat)",
+            )
 
+    def on_scalar(self, e) -> None:
+        self.count(1, e.start_mark.line + 1)
+        value = self.scalar(e)
+        if e.anchor is not None:
+            self.anchors[e.anchor] = (value, 1)
+        self.attach(value, e.start_mark.line + 1)
+
+    def on_collection_start(self, e, is_map: bool) -> None:
+        line = e.start_mark.line + 1
+        stack = self.stack
+        if e.tag is not None and e.tag != "!" and e.tag != (_MAP_TAG if is_map else _SEQ_TAG):
+            raise self.error(
+                self.child_path(), f"line {line}: tag {_tag_name(e.tag)!r} is not read (config files are data)"
+            )
+        parent = stack[-1] if stack else None
+        if parent is not None and parent.is_map and parent.key is _NO_KEY:
+            raise self.error(_join(parent.path, "<key>"), f"line {line}: a mapping key must be a scalar")
+        if len(stack) >= self.max_depth:
+            raise self.error(self.child_path(), f"line {line}: nested more than {self.max_depth} levels deep")
+        self.count(1, line)
+        slot = None if parent is None else (parent.key if parent.is_map else len(parent.obj))
+        stack.append(_Frame({} if is_map else [], parent, slot, e.anchor, self.nodes, line))
+
+    def on_collection_end(self) -> None:
+        f = self.stack.pop()
+        obj = f.obj
+        if f.merges:
+            merged: Dict[Any, Any] = {}
+            for m in reversed(f.merges):  # earlier mappings of a merge list win
+                merged.update(m)
+            merged.update(obj)
+            obj = merged
+        if f.anchor is not None:
+            self.anchors[f.anchor] = (obj, self.nodes - f.start + 1)
+        self.attach(obj, f.line)
+
+    def on_alias(self, e) -> None:
+        line = e.start_mark.line + 1
+        if e.anchor not in self.anchors:
+            raise self.error(self.child_path(), f"line {line}: alias *{e.anchor} of an unknown or open anchor")
+        value, size = self.anchors[e.anchor]
+        self.count(size, line)
+        self.attach(value, line)
+
+    def on_document_start(self, e) -> None:
+        self.documents += 1
+        if self.documents > 1:
+            raise self.error("<document>", f"line {e.start_mark.line + 1}: more than one YAML document")
+
+
+def parse_yaml_text(
+    text: str, error: ErrorFactory, max_nodes: int = CONFIG_MAX_NODES, max_depth: int = CONFIG_MAX_DEPTH
+) -> Any:
+    """The one document of YAML ``text`` as plain Python objects (dict / list / scalars), built from the parser's
+    events with the bounds of the module docstring; ``error(key_path, reason)`` raised on any failure."""
+    import yaml
+    from yaml import events as ev
+
+    loader_cls = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    builder = _YamlBuilder(yaml, error, max_nodes, max_depth)
+    MappingStart, SequenceStart, ScalarEv, AliasEv = (
+        ev.MappingStartEvent,
+        ev.SequenceStartEvent,
+        ev.ScalarEvent,
+        ev.AliasEvent,
+    )
+    CollectionEnd, DocumentStart = (ev.MappingEndEvent, ev.SequenceEndEvent), ev.DocumentStartEvent
+    loader = loader_cls(text)
     try:
         while loader.check_event():
             e = loader.get_event()
             cls = type(e)
             if cls is ScalarEv:
-                nodes += 1
-                if nodes > max_nodes:
-                    raise too_many(e.start_mark.line + 1)
-                value = scalar(e)
-                if e.anchor is not None:
-                    anchors[e.anchor] = (value, 1)
-                attach(value, e.start_mark.line + 1)
+                builder.on_scalar(e)
             elif cls is MappingStart or cls is SequenceStart:
-                line = e.start_mark.line + 1
-                is_map = cls is MappingStart
-                if e.tag is not None and e.tag != "!" and e.tag != (_MAP_TAG if is_map else _SEQ_TAG):
-                    raise error(
-                        child_path(), f"line {line}: tag {_tag_name(e.tag)!r} is not read (config files are data)"
-                    )
-                parent = stack[-1] if stack else None
-                if parent is not None and parent.is_map and parent.key is _NO_KEY:
-                    raise error(_join(parent.path, "<key>"), f"line {line}: a mapping key must be a scalar")
-                if len(stack) >= max_depth:
-                    raise error(child_path(), f"line {line}: nested more than {max_depth} levels deep")
-                nodes += 1
-                if nodes > max_nodes:
-                    raise too_many(line)
-                slot = None if parent is None else (parent.key if parent.is_map else len(parent.obj))
-                stack.append(_Frame({} if is_map else [], parent, slot, e.anchor, nodes, line))
+                builder.on_collection_start(e, cls is MappingStart)
             elif cls in CollectionEnd:
-                f = stack.pop()
-                obj = f.obj
-                if f.merges:
-                    merged: Dict[Any, Any] = {}
-                    for m in reversed(f.merges):  # earlier mappings of a merge list win
-                        merged.update(m)
-                    merged.update(obj)
-                    obj = merged
-                if f.anchor is not None:
-                    anchors[f.anchor] = (obj, nodes - f.start + 1)
-                attach(obj, f.line)
+                builder.on_collection_end()
             elif cls is AliasEv:
-                line = e.start_mark.line + 1
-                if e.anchor not in anchors:
-                    raise error(child_path(), f"line {line}: alias *{e.anchor} of an unknown or open anchor")
-                value, size = anchors[e.anchor]
-                nodes += size
-                if nodes > max_nodes:
-                    raise too_many(line)
-                attach(value, line)
+                builder.on_alias(e)
             elif cls is DocumentStart:
-                documents += 1
-                if documents > 1:
-                    raise error("<document>", f"line {e.start_mark.line + 1}: more than one YAML document")
+                builder.on_document_start(e)
     except yaml.YAMLError as x:
         mark = getattr(x, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
@@ -267,7 +296,7 @@ def parse_yaml_text(
         raise error("<document>", f"not valid YAML ({where}{problem})") from None
     finally:
         loader.dispose()
-    return root
+    return builder.root
 
 
 def check_json_depth(text: str, max_depth: int, error: ErrorFactory) -> None:
