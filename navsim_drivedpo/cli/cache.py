@@ -21,9 +21,12 @@ MAX_LISTED = 20
 DEFAULT_SHARD_SIZE = 128
 
 
-def _print_failures(failed, out=sys.stderr) -> None:
+def _print_failures(failed, out=None) -> None:
+    """List the failed scenes on ``out`` (default: ``sys.stderr`` as it is at the call, not at import: a stream
+    bound at import outlives a redirected or captured stderr, and writing to it after it closed fails)."""
     if not failed:
         return
+    out = sys.stderr if out is None else out
     print(
         f"{len(failed)} scene(s) failed (all recorded in index.json; rerun the same command to retry them):", file=out
     )
@@ -128,7 +131,14 @@ def register(sub) -> None:
     """Add ``cache build|verify|stats|export-gtrs|import-gtrs`` to an argparse subparsers object."""
     cp = sub.add_parser("cache", help="per-anchor PDMS caches: build, verify, stats, GTRS import/export")
     cs = cp.add_subparsers(dest="cache_command", required=True, metavar="SUBCOMMAND")
+    _add_build(cs)
+    _add_verify(cs)
+    _add_stats(cs)
+    _add_export(cs)
+    _add_import(cs)
 
+
+def _add_build(cs) -> None:
     b = cs.add_parser(
         "build",
         help="score every anchor on every scene and store the sub-scores (resumable)",
@@ -180,6 +190,8 @@ def register(sub) -> None:
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=_cmd_build)
 
+
+def _add_verify(cs) -> None:
     v = cs.add_parser("verify", help="check shard sizes and checksums, completeness and header consistency")
     v.add_argument("dir")
     v.add_argument("--scenes", metavar="DIR", help="also check completeness against this scene directory")
@@ -189,6 +201,8 @@ def register(sub) -> None:
     )
     v.set_defaults(func=_cmd_verify)
 
+
+def _add_stats(cs) -> None:
     s = cs.add_parser("stats", help="per-metric distributions, share of PDMS < tau, size on disk, bytes per anchor")
     s.add_argument("dir")
     s.add_argument(
@@ -197,6 +211,8 @@ def register(sub) -> None:
     s.add_argument("--json", action="store_true", help="print JSON instead of the table")
     s.set_defaults(func=_cmd_stats)
 
+
+def _add_export(cs) -> None:
     e = cs.add_parser("export-gtrs", help="write a GTRS/Hydra-MDP score pickle {token: {metric: array(N)}}")
     e.add_argument("dir")
     e.add_argument("--out", required=True, metavar="FILE.pkl")
@@ -204,6 +220,8 @@ def register(sub) -> None:
     e.add_argument("--force", action="store_true", help="overwrite an existing output file (never an input)")
     e.set_defaults(func=_cmd_export)
 
+
+def _add_import(cs) -> None:
     i = cs.add_parser("import-gtrs", help="read a GTRS/Hydra-MDP score pickle (restricted unpickler) into a cache")
     i.add_argument("file", metavar="FILE.pkl")
     i.add_argument("--anchors", required=True, metavar="FILE", help="the vocabulary the pickle's arrays index")

@@ -1,6 +1,7 @@
 import argparse
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -121,3 +122,22 @@ def test_bench(cache_env, capsys):
     r = bench_build(cache_env["scenes"], cache_env["a40"], workers=1, score_fn=FAKE)
     assert r["scenes"] == 10 and r["anchor_scenes_per_s"] > 0 and r["failed"] == 0
     assert "anchor-scenes/s" in capsys.readouterr().out
+
+
+def test_failures_are_listed_on_the_stderr_of_the_call(monkeypatch):
+    """``cache build`` lists failed scenes on ``sys.stderr`` as it is when it runs. A stream bound when the module
+    was imported (first CLI run of a process under a captured stderr, e.g. pytest's capsys) is closed by the time a
+    later run reports failures: writing there failed with 'I/O operation on closed file'."""
+    import importlib
+    import io
+
+    import navsim_drivedpo.cli.cache as cli_cache
+
+    at_import = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", at_import)
+    importlib.reload(cli_cache)  # imported under a captured stderr, as by the first CLI run of a test session
+    at_import.close()  # the capture ends
+    now = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", now)
+    cli_cache._print_failures({"tok": "RuntimeError: boom"})
+    assert "1 scene(s) failed" in now.getvalue() and "tok: RuntimeError: boom" in now.getvalue()
