@@ -27,6 +27,15 @@ if _use_navsim_checkouts():
     os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "0")
 os.environ.setdefault("DRIVEDPO_NO_NAVSIM", "1")
 
+# tests/ holds modules that worker processes import by name (fault_injection.py: the fake scorers the cache tests
+# pass as --scorer fault_injection:...; the package has no test code): on sys.path here (spawn and forkserver
+# workers inherit it) and on PYTHONPATH for subprocesses and Ray workers.
+_TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+if _TESTS_DIR not in sys.path:
+    sys.path.append(_TESTS_DIR)
+if _TESTS_DIR not in os.environ.get("PYTHONPATH", "").split(os.pathsep):
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (os.environ.get("PYTHONPATH", ""), _TESTS_DIR) if p)
+
 
 @pytest.fixture
 def hide_navsim(monkeypatch):

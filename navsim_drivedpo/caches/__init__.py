@@ -13,7 +13,8 @@ from ..common.lazy import lazy_exports
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the same names, for type checkers and the layer test
-    from .builder import BuildReport, build_cache, resolve_scorer
+    from .builder import BuildReport, build_cache
+    from .scorers import resolve_scorer
     from .format import (
         BYTES_PER_ANCHOR,
         FORMAT_NAME,
@@ -36,7 +37,7 @@ if TYPE_CHECKING:  # the same names, for type checkers and the layer test
 _LAZY = {
     "BuildReport": ".builder",
     "build_cache": ".builder",
-    "resolve_scorer": ".builder",
+    "resolve_scorer": ".scorers",
     "BYTES_PER_ANCHOR": ".format",
     "FORMAT_NAME": ".format",
     "FORMAT_VERSION": ".format",

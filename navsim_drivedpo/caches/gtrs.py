@@ -19,7 +19,8 @@ import numpy as np
 from ..common.safe_pickle import NUMPY_GLOBALS, builtin_globals
 from ..common.safe_pickle import RestrictedUnpickler as _Restricted
 from ..common.safe_pickle import UnsafePickleError  # noqa: F401  (re-exported: the one class)
-from .builder import BuildReport, CacheWriter
+from .builder import BuildReport
+from .writer import CacheWriter
 from .format import DEFAULT_SHARD_SIZE, CacheError, PackError, as_anchors, atomic_write_bytes, make_header, plan_shards
 from ..scoring.metric_sets import METRIC_SETS
 from .packing import PACKING_V1_1, Packing, packing_for

@@ -3,7 +3,7 @@ scene), once, in the importing process.
 
 It lives in ``caches`` (layer 7) because the warm-up scene comes from ``synthetic`` (layer 6), which ``scoring``
 (layer 4) may not import. ``cache build --workers N`` names it in the forkserver's preload list
-(:func:`.builder._run_pool`): the server imports it once, and every worker is forked from the server with numpy,
+(:func:`.runners.run_pool`): the server imports it once, and every worker is forked from the server with numpy,
 shapely, numba and the kernels already in memory, instead of each worker importing them and loading ~20 kernels
 from numba's disk cache on its first scene (~0.7 s of CPU per worker, measured). Without numba the warm-up runs
 the numpy path (imports only). Nothing else imports it.

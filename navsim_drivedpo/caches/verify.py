@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Set
 
 import numpy as np
 
@@ -39,7 +39,6 @@ def verify_cache(
     token-set hash); failed scenes; stray temporary files and unrecorded shard files; against ``scenes_dir``
     (the scene tokens present in the cache and vice versa) and ``anchors`` (vocabulary hash) when given.
     """
-    problems: List[str] = []
     hp, ip = os.path.join(cache_dir, HEADER_NAME), os.path.join(cache_dir, INDEX_NAME)
     if not os.path.isdir(cache_dir):
         return [f"{cache_dir}: not a directory"]
@@ -48,53 +47,71 @@ def verify_cache(
         check_header(header, hp)
     except CacheError as e:
         return [str(e)]
-    n = int(header["num_anchors"])
-    row_bytes = BYTES_PER_ANCHOR * n
-    plan = header["plan"]
     try:
         index = read_json(ip, "cache index")
         check_index(index, ip)
     except CacheError as e:
         return [str(e)]
-    problems.extend(index_problems(header, index, ip))
+    problems: List[str] = list(index_problems(header, index, ip))
     seen: Dict[str, int] = {}
     failed: Dict[str, str] = {}
     recorded = set()
     for e in index["shards"]:
         sid = e["id"]
-        if isinstance(sid, bool) or not isinstance(sid, int) or not 0 <= sid < plan["num_shards"]:
+        if isinstance(sid, bool) or not isinstance(sid, int) or not 0 <= sid < header["plan"]["num_shards"]:
             continue  # reported by index_problems
         recorded.add(sid)
         for t in list(e["tokens"]) + list(e["failed"]):
             seen[t] = sid
         failed.update(e["failed"])
-        path = os.path.join(cache_dir, e["file"])
-        want = len(e["tokens"]) * row_bytes
-        if not os.path.isfile(path):
-            problems.append(f"{path}: shard file missing")
-            continue
-        size = os.path.getsize(path)
-        if size != want or e["bytes"] != want:
-            problems.append(
-                f"{path}: size {size} bytes, expected {want} ({len(e['tokens'])} scenes x {row_bytes} bytes; index "
-                f"says {e['bytes']}): truncated or corrupt"
-            )
-            continue
-        if checksums and sha256_file(path) != e["sha256"]:
-            problems.append(f"{path}: sha256 mismatch with index.json (corrupt shard)")
-        if want:
-            m = np.memmap(path, dtype=np.uint8, mode="r", shape=(len(e["tokens"]), row_bytes))
-            bad = invalid_flags(m[:, :n], header.get("metric_set"))
-            if bad.any():
-                r, a = (int(x) for x in np.argwhere(bad)[0])
-                problems.append(
-                    f"{path}: {int(bad.sum())} invalid packed flag byte(s), first for token '{e['tokens'][r]}' anchor "
-                    f"{a}"
-                )
-            del m
+        problems.extend(_shard_problems(cache_dir, header, e, checksums))
     for t, why in sorted(failed.items()):
         problems.append(f"scene '{t}' failed: {why}")
-    # stray files
+    problems.extend(_stray_files(cache_dir, recorded))
+    if scenes_dir is not None:
+        problems.extend(_scene_dir_problems(cache_dir, header, index, scenes_dir, set(seen), set(failed)))
+    if anchors is not None:
+        a = as_anchors(anchors)
+        if a.sha256 != header["anchors"]["sha256"]:
+            problems.append(
+                f"anchor vocabulary differs from the cache's (given sha256 {a.sha256[:16]}…, "
+                f"cache {header['anchors']['sha256'][:16]}…)"
+            )
+    return problems
+
+
+def _shard_problems(cache_dir: str, header: Dict[str, Any], e: Dict[str, Any], checksums: bool) -> List[str]:
+    """One recorded shard's file: present, of the recorded size, its sha256 (``checksums``), its packed flags."""
+    n = int(header["num_anchors"])
+    row_bytes = BYTES_PER_ANCHOR * n
+    path = os.path.join(cache_dir, e["file"])
+    want = len(e["tokens"]) * row_bytes
+    if not os.path.isfile(path):
+        return [f"{path}: shard file missing"]
+    size = os.path.getsize(path)
+    if size != want or e["bytes"] != want:
+        return [
+            f"{path}: size {size} bytes, expected {want} ({len(e['tokens'])} scenes x {row_bytes} bytes; index "
+            f"says {e['bytes']}): truncated or corrupt"
+        ]
+    problems = []
+    if checksums and sha256_file(path) != e["sha256"]:
+        problems.append(f"{path}: sha256 mismatch with index.json (corrupt shard)")
+    if want:
+        m = np.memmap(path, dtype=np.uint8, mode="r", shape=(len(e["tokens"]), row_bytes))
+        bad = invalid_flags(m[:, :n], header.get("metric_set"))
+        if bad.any():
+            r, a = (int(x) for x in np.argwhere(bad)[0])
+            problems.append(
+                f"{path}: {int(bad.sum())} invalid packed flag byte(s), first for token '{e['tokens'][r]}' anchor {a}"
+            )
+        del m
+    return problems
+
+
+def _stray_files(cache_dir: str, recorded: Set[int]) -> List[str]:
+    """Leftover temporary files (in the directory and its shard folder) and shard files the index does not record."""
+    problems = []
     for d in (cache_dir, os.path.join(cache_dir, SHARD_DIR)):
         if os.path.isdir(d):
             for name in sorted(os.listdir(d)):
@@ -108,31 +125,30 @@ def verify_cache(
         for name in sorted(os.listdir(sd)):
             if not name.startswith(TMP_PREFIX) and name not in known:
                 problems.append(f"{os.path.join(sd, name)}: shard file not recorded in index.json (interrupted build)")
-    if scenes_dir is not None:
-        from .builder import scene_dir_source
+    return problems
 
-        try:
-            source = scene_dir_source(scenes_dir)
-        except CacheError as e:
-            problems.append(str(e))
-        else:
-            want = set(source.tasks)
-            have = set(seen)
-            scored = have - set(failed)
-            miss = sorted(want - scored)
-            extra = sorted(have - want)
-            if miss:
-                problems.append(f"{len(miss)} scene(s) of {scenes_dir} have no scores in the cache (e.g. {miss[:5]})")
-            if extra:
-                problems.append(f"{len(extra)} cached token(s) are not in {scenes_dir} (e.g. {extra[:5]})")
-            problems.extend(scene_hash_problems(cache_dir, header, index, source.hashes(sorted(want & scored))))
-    if anchors is not None:
-        a = as_anchors(anchors)
-        if a.sha256 != header["anchors"]["sha256"]:
-            problems.append(
-                f"anchor vocabulary differs from the cache's (given sha256 {a.sha256[:16]}…, "
-                f"cache {header['anchors']['sha256'][:16]}…)"
-            )
+
+def _scene_dir_problems(
+    cache_dir: str, header: Dict[str, Any], index: Dict[str, Any], scenes_dir: str, have: Set[str], failed: Set[str]
+) -> List[str]:
+    """The cache against a scene directory: scenes without scores, cached tokens not there, changed scene files.
+    ``have``: the tokens the index records (scored or failed); ``failed``: the failed ones."""
+    from .sources import scene_dir_source
+
+    try:
+        source = scene_dir_source(scenes_dir)
+    except CacheError as e:
+        return [str(e)]
+    problems = []
+    want = set(source.tasks)
+    scored = have - failed
+    miss = sorted(want - scored)
+    extra = sorted(have - want)
+    if miss:
+        problems.append(f"{len(miss)} scene(s) of {scenes_dir} have no scores in the cache (e.g. {miss[:5]})")
+    if extra:
+        problems.append(f"{len(extra)} cached token(s) are not in {scenes_dir} (e.g. {extra[:5]})")
+    problems.extend(scene_hash_problems(cache_dir, header, index, source.hashes(sorted(want & scored))))
     return problems
 
 
@@ -145,6 +161,12 @@ def _dir_bytes(d: str) -> int:
             except OSError:
                 pass
     return total
+
+
+#: quantiles reported by :func:`cache_stats` (EP and PDMS)
+_QUANTILES = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)
+#: PDMS histogram resolution of :func:`cache_stats` (bins of 1e-4)
+_PDMS_BINS = 10000
 
 
 def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
@@ -160,59 +182,9 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
     c = PDMSCache(cache_dir, allow_incomplete=True)
     n = c.num_anchors
     pk = c.packing
-    ep_scale = pk.ep_scale
-    discrete = pk.discrete_values
-    counts = {m: np.zeros(len(discrete[m]), np.int64) for m in discrete}
-    ep_hist = np.zeros(ep_scale + 1, np.int64)
-    pdms_bins = 10000
-    pdms_hist = np.zeros(pdms_bins + 1, np.int64)
-    below = 0
-    pdms_sum = 0.0
-    best_sum = 0.0
-    no_good = 0
-    scenes = 0
-    shard_bytes = 0
-    for toks, flags, ep in c.iter_shards():
-        if not toks:
-            continue
-        scenes += len(toks)
-        shard_bytes += flags.size + 2 * ep.size
-        for m, (bit, width) in pk.flag_bits.items():
-            code = (flags >> bit) & ((1 << width) - 1)
-            counts[m] += np.bincount(code.reshape(-1), minlength=len(counts[m]))[: len(counts[m])]
-        for m, bit in pk.word_bits.items():
-            counts[m] += np.bincount(((ep >> bit) & 1).reshape(-1), minlength=2)[:2]
-        ep_hist += np.bincount((ep & ep_scale).reshape(-1), minlength=ep_scale + 1)
-        p = pk.unpack(flags, ep)[SCORE_KEY]
-        below += int((p < tau).sum())
-        pdms_sum += float(p.sum())
-        best = p.max(axis=1)
-        best_sum += float(best.sum())
-        no_good += int((best < tau).sum())
-        pdms_hist += np.bincount(
-            np.clip(np.rint(p * pdms_bins), 0, pdms_bins).astype(np.int64).reshape(-1), minlength=pdms_bins + 1
-        )
+    t = _tally(c, tau)
+    scenes = t["scenes"]
     pairs = scenes * n
-    qs = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)
-
-    def quantiles(hist, scale):
-        if hist.sum() == 0:
-            return {}
-        cdf = np.cumsum(hist) / hist.sum()
-        return {f"q{int(q * 100):02d}": float(np.searchsorted(cdf, q if q > 0 else 1e-12) / scale) for q in qs}
-
-    ep_vals = np.arange(ep_scale + 1) / ep_scale
-    metrics: Dict[str, Any] = {}
-    for m in pk.metrics:
-        if m == "ep":
-            metrics[m] = {
-                "mean": float((ep_hist * ep_vals).sum() / pairs) if pairs else None,
-                **quantiles(ep_hist, ep_scale),
-                "share_0": float(ep_hist[0] / pairs) if pairs else None,
-                "share_1": float(ep_hist[-1] / pairs) if pairs else None,
-            }
-        else:
-            metrics[m] = {str(v): (float(counts[m][i] / pairs) if pairs else None) for i, v in enumerate(discrete[m])}
     disk = _dir_bytes(c.dir)
     return {
         "cache_dir": c.dir,
@@ -224,17 +196,84 @@ def cache_stats(cache_dir: str, tau: float = PDMS_TAU) -> Dict[str, Any]:
         "interval_s": c.interval_s,
         "metric_set": c.metric_set,
         "score_name": pk.metric_set.score_name,
-        "metrics": metrics,
-        "pdms": {"mean": pdms_sum / pairs if pairs else None, **quantiles(pdms_hist, pdms_bins)},
+        "metrics": _metric_shares(pk, t["counts"], t["ep_hist"], pairs),
+        "pdms": {"mean": t["pdms_sum"] / pairs if pairs else None, **_quantiles(t["pdms_hist"], _PDMS_BINS)},
         "tau": tau,
-        "pdms_below_tau": below / pairs if pairs else None,
-        "best_anchor_pdms_mean": best_sum / scenes if scenes else None,
-        "scenes_without_anchor_above_tau": no_good / scenes if scenes else None,
+        "pdms_below_tau": t["below"] / pairs if pairs else None,
+        "best_anchor_pdms_mean": t["best_sum"] / scenes if scenes else None,
+        "scenes_without_anchor_above_tau": t["no_good"] / scenes if scenes else None,
         "bytes_on_disk": disk,
-        "shard_bytes": shard_bytes,
-        "bytes_per_anchor_per_scene": shard_bytes / pairs if pairs else None,
+        "shard_bytes": t["shard_bytes"],
+        "bytes_per_anchor_per_scene": t["shard_bytes"] / pairs if pairs else None,
         "bytes_per_anchor_per_scene_on_disk": disk / pairs if pairs else None,
     }
+
+
+def _tally(c: Any, tau: float) -> Dict[str, Any]:
+    """One pass over the shards of the cache ``c``: value counts per discrete metric, EP and PDMS histograms,
+    PDMS sums and counts against ``tau``, scenes and shard bytes."""
+    pk = c.packing
+    ep_scale = pk.ep_scale
+    t: Dict[str, Any] = {
+        "counts": {m: np.zeros(len(v), np.int64) for m, v in pk.discrete_values.items()},
+        "ep_hist": np.zeros(ep_scale + 1, np.int64),
+        "pdms_hist": np.zeros(_PDMS_BINS + 1, np.int64),
+        "below": 0,
+        "pdms_sum": 0.0,
+        "best_sum": 0.0,
+        "no_good": 0,
+        "scenes": 0,
+        "shard_bytes": 0,
+    }
+    counts = t["counts"]
+    for toks, flags, ep in c.iter_shards():
+        if not toks:
+            continue
+        t["scenes"] += len(toks)
+        t["shard_bytes"] += flags.size + 2 * ep.size
+        for m, (bit, width) in pk.flag_bits.items():
+            code = (flags >> bit) & ((1 << width) - 1)
+            counts[m] += np.bincount(code.reshape(-1), minlength=len(counts[m]))[: len(counts[m])]
+        for m, bit in pk.word_bits.items():
+            counts[m] += np.bincount(((ep >> bit) & 1).reshape(-1), minlength=2)[:2]
+        t["ep_hist"] += np.bincount((ep & ep_scale).reshape(-1), minlength=ep_scale + 1)
+        p = pk.unpack(flags, ep)[SCORE_KEY]
+        t["below"] += int((p < tau).sum())
+        t["pdms_sum"] += float(p.sum())
+        best = p.max(axis=1)
+        t["best_sum"] += float(best.sum())
+        t["no_good"] += int((best < tau).sum())
+        t["pdms_hist"] += np.bincount(
+            np.clip(np.rint(p * _PDMS_BINS), 0, _PDMS_BINS).astype(np.int64).reshape(-1), minlength=_PDMS_BINS + 1
+        )
+    return t
+
+
+def _quantiles(hist: np.ndarray, scale: int) -> Dict[str, float]:
+    """``q00`` .. ``q100`` of a histogram of values ``i / scale`` (empty without counts)."""
+    if hist.sum() == 0:
+        return {}
+    cdf = np.cumsum(hist) / hist.sum()
+    return {f"q{int(q * 100):02d}": float(np.searchsorted(cdf, q if q > 0 else 1e-12) / scale) for q in _QUANTILES}
+
+
+def _metric_shares(pk: Any, counts: Dict[str, np.ndarray], ep_hist: np.ndarray, pairs: int) -> Dict[str, Any]:
+    """Per metric of the packing: EP's mean, quantiles and shares of 0 and 1; the others' share of each value."""
+    ep_scale = pk.ep_scale
+    discrete = pk.discrete_values
+    ep_vals = np.arange(ep_scale + 1) / ep_scale
+    metrics: Dict[str, Any] = {}
+    for m in pk.metrics:
+        if m == "ep":
+            metrics[m] = {
+                "mean": float((ep_hist * ep_vals).sum() / pairs) if pairs else None,
+                **_quantiles(ep_hist, ep_scale),
+                "share_0": float(ep_hist[0] / pairs) if pairs else None,
+                "share_1": float(ep_hist[-1] / pairs) if pairs else None,
+            }
+        else:
+            metrics[m] = {str(v): (float(counts[m][i] / pairs) if pairs else None) for i, v in enumerate(discrete[m])}
+    return metrics
 
 
 def format_stats(s: Dict[str, Any]) -> str:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from fault_injection import FAKE
 from navsim_drivedpo.anchors import save_vocabulary
 from navsim_drivedpo.anchors.vocabulary import (
     VOCABULARY_HASH_DEFINITION,
@@ -22,7 +23,6 @@ from navsim_drivedpo.common.errors import VocabularyMismatchError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 LIGHT_YAML = os.path.join(ROOT, "agent_configs", "drivedpo_agent_light.yaml")
-FAKE = "navsim_drivedpo.caches.testing:fake_score_candidates"
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-FAKE = "navsim_drivedpo.caches.testing:fake_score_candidates"
+from fault_injection import FAKE  # noqa: F401  (the fake scorer by name, tests/fault_injection.py)
 
 
 def make_anchors(n: int = 48, poses: int = 40, seed: int = 0) -> np.ndarray:

@@ -13,9 +13,9 @@ import pytest
 
 from cachehelpers import FAKE, assert_same_dir, make_anchors
 from navsim_drivedpo.caches import CacheError, PDMSCache, build_cache, verify_cache
-from navsim_drivedpo.caches.builder import CacheWriter
+from navsim_drivedpo.caches.writer import CacheWriter
 from navsim_drivedpo.caches.format import EP_SCALE, INDEX_NAME, load_anchors
-from navsim_drivedpo.caches.testing import fake_scores
+from fault_injection import FAKE_BAD, fake_scores
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -107,7 +107,7 @@ def test_failure_recorded_retried_and_exit_code(cache_env, tmp_path, monkeypatch
 
 
 def test_bad_scorer_values_fail_the_scene(cache_env, tmp_path):
-    r = _build(str(tmp_path / "b"), cache_env, score_fn="navsim_drivedpo.caches.testing:fake_score_bad_values")
+    r = _build(str(tmp_path / "b"), cache_env, score_fn=FAKE_BAD)
     assert len(r.failed) == 10
     assert all("NC value 0.3 at anchor 0" in why for why in r.failed.values())
 

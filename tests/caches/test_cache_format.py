@@ -20,7 +20,7 @@ from navsim_drivedpo.caches.format import (
     unpack_flags,
     vocab_hash,
 )
-from navsim_drivedpo.caches.testing import fake_scores
+from fault_injection import fake_scores
 
 
 def _all_discrete(n_ep):

@@ -7,6 +7,7 @@ import pickle
 import numpy as np
 import pytest
 
+from fault_injection import FAKE
 from navsim_drivedpo.caches import CacheError, PDMSCache, export_gtrs, import_gtrs
 from navsim_drivedpo.caches.format import LAYOUT, PackError, check_header, make_header, as_anchors, pack_scores
 from navsim_drivedpo.caches.packing import PACKING_V1_1, PACKING_V2, packing_for
@@ -195,7 +196,7 @@ def test_v2_pickle_imported_as_v1_fails_with_hint(tmp_path):
 def test_build_v2_cache_from_scenes(cache_env, tmp_path):
     """cache build --metric-set v2: our EPDMS scorer per scene, packed in the v2 layout; rows = the scorer's."""
     from navsim_drivedpo.caches import build_cache
-    from navsim_drivedpo.caches.builder import V2_SCORER
+    from navsim_drivedpo.caches.scorers import V2_SCORER
     from navsim_drivedpo.scenes.io import list_scene_files, load_scene
     from navsim_drivedpo.scoring.v2 import SCORER_VERSION, score_candidates_v2
 
@@ -230,7 +231,7 @@ def test_build_v2_cache_from_scenes(cache_env, tmp_path):
             str(tmp_path / "bad"),
             cache_env["a40"],
             scenes_dir=cache_env["scenes"],
-            score_fn="navsim_drivedpo.caches.testing:fake_score_candidates",
+            score_fn=FAKE,
             metric_set="v2",
             progress=False,
         )

@@ -10,9 +10,7 @@ import pytest
 
 from cachehelpers import assert_same_dir
 from navsim_drivedpo.caches import PDMSCache, build_cache
-from navsim_drivedpo.caches.ray_testing import KILL_MARKER_ENV, KILL_TOKEN_ENV
-
-KILLER = "navsim_drivedpo.caches.ray_testing:killing_fake_score_candidates"
+from fault_injection import KILL_MARKER_ENV, KILL_TOKEN_ENV, KILLER
 
 
 def _ray():

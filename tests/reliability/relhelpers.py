@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-FAKE = "navsim_drivedpo.caches.testing:fake_score_candidates"
+from fault_injection import FAKE  # noqa: F401  (the fake scorer by name, tests/fault_injection.py)
 
 
 def suite_and_anchors(d, n: int) -> dict:
