@@ -125,14 +125,46 @@ def plot_scene(
     index). selected: the driven trajectory (a Trajectory, or poses with ``selected_interval`` [s]; default
     0.5 s for <= 10 poses, else 0.1 s). extent: (x_min, x_max, y_min, y_max) of the view [m], ego frame.
     """
-    from ..common.vehicle import PACIFICA_LENGTH, PACIFICA_WIDTH, REAR_AXLE_TO_CENTER
-
     if isinstance(scene, str):
         from ..scenes.io import load_scene
 
         scene = load_scene(scene)
     m = scene.metric
     origin = np.asarray(m.ego.rear_axle, np.float64)
+    vocab, probs = _checked_anchors(vocabulary, probabilities)
+    pc = None
+    if show_lidar and scene.scene is not None:
+        nh = scene.scene.scene_metadata.num_history_frames
+        lid = scene.scene.frames[nh - 1].lidar
+        pc = getattr(lid, "lidar_pc", None) if lid is not None else None
+    fig, axes = _figure(scene, 2 if pc is not None else 1)
+    ax = axes[0]
+    _draw_map(ax, m, origin)
+    _draw_objects(ax, m, origin)
+    ego = _draw_ego(ax)
+    if vocab is not None:
+        _draw_anchors(fig, ax, vocab, probs, top_k)
+    lines = [
+        ("human", as_poses(m.human_trajectory)),
+        ("DPO chosen", as_poses(chosen, vocab)),
+        ("DPO rejected", as_poses(rejected, vocab)),
+        ("selected", as_poses(selected, vocab)),
+    ]
+    sub = _draw_trajectories(ax, m, lines, score, selected, selected_interval)
+    ax.set_xlim(extent[3], extent[2])  # inverted: +y (left) on the left
+    ax.set_ylim(extent[0], extent[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("y [m] (left +)")
+    ax.set_ylabel("x [m] (forward)")
+    ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    ax.set_title(title or f"{m.token}  [{m.family or 'scene'}]" + ("\n" + "\n".join(sub) if sub else ""), fontsize=9)
+    if pc is not None:
+        _draw_lidar(fig, axes[1], pc, extent, ego)
+    return save_png(fig, out)
+
+
+def _checked_anchors(vocabulary, probabilities) -> tuple:
+    """``(vocabulary (N, T, 3) float64 or None, probabilities (N,) float64 or None)``, shapes checked."""
     vocab = np.asarray(vocabulary, np.float64) if vocabulary is not None else None
     if probabilities is not None and vocab is None:
         raise ValueError("probabilities need the vocabulary they refer to")
@@ -141,13 +173,12 @@ def plot_scene(
     probs = np.asarray(probabilities, np.float64) if probabilities is not None else None
     if probs is not None and (probs.ndim != 1 or len(probs) != len(vocab)):
         raise ValueError(f"probabilities: expected ({len(vocab)},), got {probs.shape}")
+    return vocab, probs
 
-    pc = None
-    if show_lidar and scene.scene is not None:
-        nh = scene.scene.scene_metadata.num_history_frames
-        lid = scene.scene.frames[nh - 1].lidar
-        pc = getattr(lid, "lidar_pc", None) if lid is not None else None
-    ncols = 2 if pc is not None else 1
+
+def _figure(scene: Any, ncols: int) -> tuple:
+    """``(figure, [BEV axes, LiDAR axes])``: ``ncols`` panels, under the front-camera strip when the scene has
+    its three front cameras."""
     strip = (
         front_camera_strip(scene.scene.frames[scene.scene.scene_metadata.num_history_frames - 1])
         if scene.scene is not None
@@ -156,21 +187,23 @@ def plot_scene(
     if strip is None:
         fig, _ = new_figure(7.5 * ncols, 8.0)
         fig.subplots_adjust(wspace=0.3)
-        axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
-    else:
-        fig, _ = new_figure(7.5 * ncols, 8.0 + 7.5 * ncols * strip.shape[0] / strip.shape[1] + 0.6)
-        gs = fig.add_gridspec(
-            2, ncols, height_ratios=[7.5 * ncols * strip.shape[0] / strip.shape[1], 8.0], hspace=0.12, wspace=0.3
-        )
-        axes = [fig.add_subplot(gs[1, i]) for i in range(ncols)]
-        cx = fig.add_subplot(gs[0, :])
-        cx.imshow(strip, interpolation="nearest")
-        cx.set_axis_off()
-        cx.set_title("cam_l0 | cam_f0 | cam_r0, current frame (t = 0)", fontsize=9)
-    ax = axes[0]
+        return fig, [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
+    fig, _ = new_figure(7.5 * ncols, 8.0 + 7.5 * ncols * strip.shape[0] / strip.shape[1] + 0.6)
+    gs = fig.add_gridspec(
+        2, ncols, height_ratios=[7.5 * ncols * strip.shape[0] / strip.shape[1], 8.0], hspace=0.12, wspace=0.3
+    )
+    axes = [fig.add_subplot(gs[1, i]) for i in range(ncols)]
+    cx = fig.add_subplot(gs[0, :])
+    cx.imshow(strip, interpolation="nearest")
+    cx.set_axis_off()
+    cx.set_title("cam_l0 | cam_f0 | cam_r0, current frame (t = 0)", fontsize=9)
+    return fig, axes
+
+
+def _draw_map(ax, m: Any, origin: np.ndarray) -> None:
+    """The map polygons (one legend entry per layer) and the route centreline, ego frame."""
     from matplotlib.patches import Polygon as MplPolygon
 
-    # map
     seen_layers = set()
     for layer, ring in zip(m.map.layers, m.map.exteriors):
         st = dict(_LAYER_STYLE.get(layer, _LAYER_STYLE["ROADBLOCK"]))
@@ -181,7 +214,13 @@ def plot_scene(
     if len(m.centerline):
         u, v = _uv(_to_ego(m.centerline, origin))
         ax.plot(u, v, color="#999999", lw=0.8, ls="-.", zorder=2, label="route centreline")
-    # objects at t = 0
+
+
+def _draw_objects(ax, m: Any, origin: np.ndarray) -> None:
+    """Each tracked object's box and heading tick at its first observed step (faint when not at t = 0) and, when it
+    moves more than 0.5 m, its observed track."""
+    from matplotlib.patches import Polygon as MplPolygon
+
     seen_types = set()
     for i in range(len(m.objects.tokens)):
         steps = np.flatnonzero(m.objects.present[i])
@@ -215,7 +254,14 @@ def plot_scene(
         if len(steps) > 1 and np.ptp(m.objects.poses[i, steps, :2], axis=0).max() > 0.5:
             u, v = _uv(_to_ego(m.objects.poses[i, steps, :2], origin))
             ax.plot(u, v, color=col, lw=0.7, alpha=0.5, zorder=3.5)
-    # ego
+
+
+def _draw_ego(ax) -> np.ndarray:
+    """The ego's Pacifica box at the origin; returns its (4, 2) corners [m], ego frame."""
+    from matplotlib.patches import Polygon as MplPolygon
+
+    from ..common.vehicle import PACIFICA_LENGTH, PACIFICA_WIDTH, REAR_AXLE_TO_CENTER
+
     ego = _box(REAR_AXLE_TO_CENTER, 0.0, 0.0, PACIFICA_LENGTH, PACIFICA_WIDTH)
     u, v = _uv(ego)
     ax.add_patch(
@@ -230,37 +276,46 @@ def plot_scene(
             label="ego",
         )
     )
-    # anchors by pi
-    if vocab is not None:
-        import matplotlib
+    return ego
 
-        k = len(vocab) if probs is None else min(int(top_k), len(vocab))
-        order = np.argsort(-probs)[:k] if probs is not None else np.arange(min(int(top_k), len(vocab)))
-        if probs is not None:
-            vmax = float(probs[order].max()) or 1.0
-            vmin = float(probs[order].min())
-            norm = matplotlib.colors.Normalize(vmin=vmin if vmin < vmax else 0.0, vmax=vmax)
-            cmap = matplotlib.colormaps["viridis"]
-            for j in order[::-1]:
-                u, v = _uv(vocab[j])
-                ax.plot(u, v, color=cmap(norm(probs[j])), lw=0.6 + 2.0 * norm(probs[j]), alpha=0.9, zorder=7)
-            sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-            fig.colorbar(sm, ax=ax, fraction=0.035, pad=0.02).set_label(
-                f"π (top {k} of {len(vocab)} anchors)", fontsize=8
-            )
-        else:
-            for j in order:
-                u, v = _uv(vocab[j])
-                ax.plot(u, v, color="#aaaaaa", lw=0.5, zorder=7)
-    # trajectories
-    lines = [
-        ("human", as_poses(m.human_trajectory), dict(color="#2ca02c", lw=2.2, marker="o", ms=3)),
-        ("DPO chosen", as_poses(chosen, vocab), dict(color="#1f77b4", lw=2.0, marker="^", ms=3)),
-        ("DPO rejected", as_poses(rejected, vocab), dict(color="#d62728", lw=2.0, ls="--", marker="x", ms=4)),
-        ("selected", as_poses(selected, vocab), dict(color="#ff7f0e", lw=2.6, marker="s", ms=3)),
-    ]
+
+def _draw_anchors(fig, ax, vocab: np.ndarray, probs: Optional[np.ndarray], top_k: int) -> None:
+    """The ``top_k`` most probable anchors coloured and widened by pi (with a colour bar), or without
+    ``probs`` the first ``top_k`` anchors in grey."""
+    import matplotlib
+
+    k = len(vocab) if probs is None else min(int(top_k), len(vocab))
+    order = np.argsort(-probs)[:k] if probs is not None else np.arange(min(int(top_k), len(vocab)))
+    if probs is None:
+        for j in order:
+            u, v = _uv(vocab[j])
+            ax.plot(u, v, color="#aaaaaa", lw=0.5, zorder=7)
+        return
+    vmax = float(probs[order].max()) or 1.0
+    vmin = float(probs[order].min())
+    norm = matplotlib.colors.Normalize(vmin=vmin if vmin < vmax else 0.0, vmax=vmax)
+    cmap = matplotlib.colormaps["viridis"]
+    for j in order[::-1]:
+        u, v = _uv(vocab[j])
+        ax.plot(u, v, color=cmap(norm(probs[j])), lw=0.6 + 2.0 * norm(probs[j]), alpha=0.9, zorder=7)
+    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, fraction=0.035, pad=0.02).set_label(f"π (top {k} of {len(vocab)} anchors)", fontsize=8)
+
+
+_TRAJECTORY_STYLE = {
+    "human": dict(color="#2ca02c", lw=2.2, marker="o", ms=3),
+    "DPO chosen": dict(color="#1f77b4", lw=2.0, marker="^", ms=3),
+    "DPO rejected": dict(color="#d62728", lw=2.0, ls="--", marker="x", ms=4),
+    "selected": dict(color="#ff7f0e", lw=2.6, marker="s", ms=3),
+}
+
+
+def _draw_trajectories(ax, m, lines, score: bool, selected, selected_interval) -> List[str]:
+    """The human, DPO chosen / rejected and selected trajectories (``(name, (T, 2 or 3) poses or None)``, ego
+    frame); the human and selected ones scored into their labels when ``score``. Returns the sub-score lines of
+    the title."""
     sub = []
-    for name, poses, st in lines:
+    for name, poses in lines:
         if poses is None:
             continue
         u, v = _uv(np.concatenate([np.zeros((1, 2)), poses[:, :2]]))
@@ -277,32 +332,26 @@ def plot_scene(
                 )
             except Exception as e:  # a plot must not fail on scoring
                 label += f" (unscored: {type(e).__name__})"
-        ax.plot(u, v, zorder=8, label=label, **st)
-    ax.set_xlim(extent[3], extent[2])  # inverted: +y (left) on the left
-    ax.set_ylim(extent[0], extent[1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("y [m] (left +)")
-    ax.set_ylabel("x [m] (forward)")
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
-    ax.set_title(title or f"{m.token}  [{m.family or 'scene'}]" + ("\n" + "\n".join(sub) if sub else ""), fontsize=9)
-    # lidar
-    if pc is not None:
-        lx = axes[1]
-        pts = np.asarray(pc)
-        keep = (pts[0] >= extent[0]) & (pts[0] <= extent[1]) & (pts[1] >= extent[2]) & (pts[1] <= extent[3])
-        pts = pts[:, keep]
-        sc = lx.scatter(
-            pts[1], pts[0], c=pts[3], s=0.6, cmap="viridis", vmin=0.0, vmax=0.8, linewidths=0, rasterized=True
-        )
-        fig.colorbar(sc, ax=lx, fraction=0.035, pad=0.02, label="intensity")
-        u, v = _uv(ego)
-        lx.add_patch(MplPolygon(np.stack([u, v], -1), closed=True, facecolor="none", edgecolor="#2ca02c", lw=1.2))
-        lx.set_xlim(extent[3], extent[2])
-        lx.set_ylim(extent[0], extent[1])
-        lx.set_aspect("equal")
-        lx.set_xlabel("y [m]")
-        lx.set_title(f"LiDAR, current frame ({pts.shape[1]} of {np.asarray(pc).shape[1]} points in view)", fontsize=9)
-    return save_png(fig, out)
+        ax.plot(u, v, zorder=8, label=label, **_TRAJECTORY_STYLE[name])
+    return sub
+
+
+def _draw_lidar(fig, lx, pc, extent, ego: np.ndarray) -> None:
+    """The current frame's LiDAR points in view, from above, coloured by intensity, with the ego's outline."""
+    from matplotlib.patches import Polygon as MplPolygon
+
+    pts = np.asarray(pc)
+    keep = (pts[0] >= extent[0]) & (pts[0] <= extent[1]) & (pts[1] >= extent[2]) & (pts[1] <= extent[3])
+    pts = pts[:, keep]
+    sc = lx.scatter(pts[1], pts[0], c=pts[3], s=0.6, cmap="viridis", vmin=0.0, vmax=0.8, linewidths=0, rasterized=True)
+    fig.colorbar(sc, ax=lx, fraction=0.035, pad=0.02, label="intensity")
+    u, v = _uv(ego)
+    lx.add_patch(MplPolygon(np.stack([u, v], -1), closed=True, facecolor="none", edgecolor="#2ca02c", lw=1.2))
+    lx.set_xlim(extent[3], extent[2])
+    lx.set_ylim(extent[0], extent[1])
+    lx.set_aspect("equal")
+    lx.set_xlabel("y [m]")
+    lx.set_title(f"LiDAR, current frame ({pts.shape[1]} of {np.asarray(pc).shape[1]} points in view)", fontsize=9)
 
 
 def front_camera_strip(frame: Any) -> Optional[np.ndarray]:
