@@ -6,8 +6,8 @@ NAVSIM evaluates a submission: reference + candidate as a batch of two), with ``
 configured as in NAVSIM's ``config/pdm_scoring/default_scoring_parameters.yaml`` (proposals 40 poses at 0.1 s,
 ``PDMScorerConfig()`` defaults = the yaml values).
 
-    python dev/navsim_parity/make_fixtures.py --navsim /work/navsim_ref/navsim \\
-        --nuplan /work/navsim_ref/nuplan-devkit --scenes tests/fixtures/scenes_json \\
+    python dev/navsim_parity/make_fixtures.py --navsim $REF/navsim \\
+        --nuplan $REF/nuplan-devkit --scenes tests/fixtures/scenes_json \\
         --candidates tests/fixtures/navsim/candidates_small.npy --interval 0.5 --out tests/fixtures/navsim/edge
 
 Output per scene: ``<out>/<scene_name>.npz`` with float64 per-candidate arrays nc, dac, ddc, ep, ttc, c, score

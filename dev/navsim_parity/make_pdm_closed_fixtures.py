@@ -20,8 +20,8 @@ Per pdm-scene/1 JSON scene (default: tests/fixtures/scenes_json/*.json):
 
 Output: ``<out>/<scene>.npz`` (see docs/pdm_closed.md §Fixtures). Usage:
 
-    /work/navsim_ref/venv/bin/python dev/navsim_parity/make_pdm_closed_fixtures.py \\
-        --navsim /work/navsim_ref/navsim --nuplan /work/navsim_ref/nuplan-devkit
+    $REF/venv/bin/python dev/navsim_parity/make_pdm_closed_fixtures.py \\
+        --navsim $REF/navsim --nuplan $REF/nuplan-devkit
 """
 
 from __future__ import annotations

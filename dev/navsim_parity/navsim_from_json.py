@@ -353,16 +353,20 @@ def build_centerline(scene: Dict[str, Any]):
     return PDMPath(pts)
 
 
+def scene_and_path(scene_or_path):
+    """(scene dict, path) of a pdm-scene/1 file or an already loaded scene (its path then ``<name>.json``), as the
+    metric caches of v1.1 and v2 (v2/navsim_v2_from_json.py) record it."""
+    if isinstance(scene_or_path, (str, os.PathLike)):
+        path = Path(scene_or_path)
+        return load_scene(path), path
+    return scene_or_path, Path(f"{scene_or_path.get('name', 'scene')}.json")
+
+
 def build_metric_cache(scene_or_path):
     """Return a real ``navsim.planning.metric_caching.metric_cache.MetricCache`` for a pdm-scene/1 scene."""
     from navsim.planning.metric_caching.metric_cache import MetricCache
 
-    if isinstance(scene_or_path, (str, os.PathLike)):
-        path = Path(scene_or_path)
-        scene = load_scene(path)
-    else:
-        scene = scene_or_path
-        path = Path(f"{scene.get('name', 'scene')}.json")
+    scene, path = scene_and_path(scene_or_path)
     vehicle_parameters = vehicle_parameters_from_json(scene)
     ego_state = build_ego_state(scene, vehicle_parameters)
     return MetricCache(

@@ -7,8 +7,8 @@ NAVSIM's own ``create_scene_aggregators`` (SceneAggregator: EC of every pair, Ga
 ``compute_final_scores`` and ``calculate_individual_mapping_scores`` from ``run_pdm_score.py`` (needs hydra-core,
 omegaconf, pytorch_lightning in the reference env for the import), and writes inputs and outputs to an npz.
 
-    python dev/navsim_parity/v2/make_two_stage_fixture.py --navsim /work/navsim_ref_v2/navsim \\
-        --nuplan /work/navsim_ref_v2/nuplan-devkit --out tests/fixtures/navsim_v2/two_stage.npz
+    python dev/navsim_parity/v2/make_two_stage_fixture.py --navsim $REF_V2/navsim \\
+        --nuplan $REF_V2/nuplan-devkit --out tests/fixtures/navsim_v2/two_stage.npz
 """
 
 from __future__ import annotations
@@ -23,17 +23,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import navsim_v2_from_json as nv2  # noqa: E402
-
-COLS = {
-    "nc": "no_at_fault_collisions",
-    "dac": "drivable_area_compliance",
-    "ddc": "driving_direction_compliance",
-    "tlc": "traffic_light_compliance",
-    "ep": "ego_progress",
-    "ttc": "time_to_collision_within_bound",
-    "lk": "lane_keeping",
-    "hc": "history_comfort",
-}
+from make_v2_fixtures import METRICS as COLS  # noqa: E402  (our key -> NAVSIM v2.2's score-row column)
 
 
 def _states(rng, base=None, noise=0.0):

@@ -8,8 +8,8 @@ them. When the scene has a previous frame, EC is NAVSIM's own ``SceneAggregator.
 the candidate's simulated states and the previous frame's; the final score mirrors ``compute_final_scores`` of
 ``run_pdm_score_one_stage.py`` (not importable without hydra / torch): EC or, when absent, EC and its weight 0.
 
-    python dev/navsim_parity/v2/make_v2_fixtures.py --navsim /work/navsim_ref_v2/navsim \\
-        --nuplan /work/navsim_ref_v2/nuplan-devkit --scenes tests/fixtures/navsim_v2/scenes \\
+    python dev/navsim_parity/v2/make_v2_fixtures.py --navsim $REF_V2/navsim \\
+        --nuplan $REF_V2/nuplan-devkit --scenes tests/fixtures/navsim_v2/scenes \\
         --candidates tests/fixtures/navsim/candidates_small.npy --interval 0.5 --out tests/fixtures/navsim_v2/edge
 
 Output ``<out>/<scene>.npz``: float64 per candidate nc dac ddc tlc ep ttc lk hc ec score (score = NAVSIM's
@@ -133,10 +133,48 @@ def final_score(row, ec: float) -> float:
     )
 
 
+#: the per-candidate columns of every v2 fixture (make_v2_fixtures.py, v2_reactive/make_reactive_fixtures.py)
+ROW_COLUMNS = list(METRICS) + ["ec", "score", "pdm_score", "progress_raw"]
+
+
+def capture_progress(scorer, captured: Dict) -> object:
+    """Wrap ``scorer.score_proposals`` so that ``captured["progress_raw"]`` keeps the raw progress of a (reference,
+    candidate) call; returns the original method (to put back)."""
+    orig_score = scorer.score_proposals
+
+    def _capture(*args, **kwargs):
+        res = orig_score(*args, **kwargs)
+        if scorer._num_proposals == 2:
+            captured["progress_raw"] = float(scorer._progress_raw[1])
+        return res
+
+    scorer.score_proposals = _capture
+    return orig_score
+
+
+def fill_candidate_row(cols: Dict[str, np.ndarray], i: int, mc, scene, prev, trajectory, objects, captured) -> None:
+    """Candidate ``i``'s :data:`ROW_COLUMNS` into ``cols``: NAVSIM's ``pdm_score`` with ``objects`` (sampling,
+    simulator, scorer, traffic policy), EC against the previous frame ``prev`` (NaN without one), the final score
+    and the captured raw progress, each written as soon as it is known (a failing step leaves the rest NaN)."""
+    from navsim.evaluate.pdm_score import pdm_score
+
+    sampling, simulator, scorer, policy = objects
+    row, sim_states = pdm_score(mc, trajectory, sampling, simulator, scorer, policy)
+    progress_raw = captured.get("progress_raw", np.nan)
+    for k, v in METRICS.items():
+        cols[k][i] = float(row[v].iloc[0])
+    ec = np.nan
+    if prev is not None:
+        ec = two_frame_ec(sim_states, int(scene["ego"]["time_us"]), prev[0], prev[1], sampling)
+    cols["ec"][i] = ec
+    cols["score"][i] = final_score(row.iloc[0], ec)
+    cols["pdm_score"][i] = float(row["pdm_score"].iloc[0])
+    cols["progress_raw"][i] = progress_raw
+
+
 def score_scene(path: str, candidates: np.ndarray, interval: float, unfiltered: bool) -> Dict[str, np.ndarray]:
     from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
     from navsim.common.dataclasses import Trajectory
-    from navsim.evaluate.pdm_score import pdm_score
 
     scene = nv2.load_scene(path)
     mc = nv2.build_metric_cache_v2(path)
@@ -147,35 +185,18 @@ def score_scene(path: str, candidates: np.ndarray, interval: float, unfiltered: 
     out: Dict[str, np.ndarray] = {}
     t0 = time.time()
     for prefix, hf in runs:
-        sampling, simulator, scorer, policy = build_objects(hf)
-        captured = {}
-        orig_score = scorer.score_proposals
-
-        def _capture(*args, **kwargs):  # keep the raw progress of the (reference, candidate) call
-            res = orig_score(*args, **kwargs)
-            if scorer._num_proposals == 2:
-                captured["progress_raw"] = float(scorer._progress_raw[1])
-            return res
-
-        scorer.score_proposals = _capture
+        objects = build_objects(hf)
+        sampling, simulator, scorer, policy = objects
+        captured: Dict = {}
+        orig_score = capture_progress(scorer, captured)
         N = len(candidates)
-        cols = {k: np.full(N, np.nan) for k in list(METRICS) + ["ec", "score", "pdm_score", "progress_raw"]}
+        cols = {k: np.full(N, np.nan) for k in ROW_COLUMNS}
         valid = np.zeros(N, dtype=bool)
         for i in range(N):
             try:
                 traj = Trajectory(poses=candidates[i], trajectory_sampling=cand_sampling)
                 captured.clear()
-                row, sim_states = pdm_score(mc, traj, sampling, simulator, scorer, policy)
-                progress_raw = captured.get("progress_raw", np.nan)
-                for k, v in METRICS.items():
-                    cols[k][i] = float(row[v].iloc[0])
-                ec = np.nan
-                if prev is not None:
-                    ec = two_frame_ec(sim_states, int(scene["ego"]["time_us"]), prev[0], prev[1], sampling)
-                cols["ec"][i] = ec
-                cols["score"][i] = final_score(row.iloc[0], ec)
-                cols["pdm_score"][i] = float(row["pdm_score"].iloc[0])
-                cols["progress_raw"][i] = progress_raw
+                fill_candidate_row(cols, i, mc, scene, prev, traj, objects, captured)
                 valid[i] = True
             except Exception as e:  # recorded as invalid, as NAVSIM's script does
                 print(f"  {os.path.basename(path)} candidate {i}: {type(e).__name__}: {e}", file=sys.stderr)
@@ -191,30 +212,30 @@ def score_scene(path: str, candidates: np.ndarray, interval: float, unfiltered: 
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_fixture_args(ap: argparse.ArgumentParser, sample_help: str, limit_help: str = None) -> None:
+    """The options every v2 scene-fixture maker takes (reference checkouts, scenes, candidates, output)."""
     ap.add_argument("--navsim", required=True)
     ap.add_argument("--nuplan", required=True)
     ap.add_argument("--scenes", nargs="+", required=True, help="JSON files or folders")
     ap.add_argument("--candidates", required=True)
     ap.add_argument("--interval", type=float, required=True)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--unfiltered", action="store_true", help="also score with human_penalty_filter off (u_*)")
-    ap.add_argument("--compact", action="store_true")
-    ap.add_argument("--vocab-sha256", default="")
-    ap.add_argument("--limit", type=int, default=0, help="score only the first N candidates (tests of the tool)")
-    ap.add_argument(
-        "--sample", type=int, default=0, help="score N rows drawn with numpy default_rng(--seed), sorted (anchor_rows)"
-    )
+    ap.add_argument("--limit", type=int, default=0, help=limit_help)
+    ap.add_argument("--sample", type=int, default=0, help=sample_help)
     ap.add_argument("--seed", type=int, default=20251215)
-    a = ap.parse_args()
-    nv2.setup_reference_paths(a.navsim, a.nuplan)
-    import warnings
 
-    warnings.filterwarnings("ignore")
+
+def scene_paths(scenes) -> list:
+    """The JSON scenes of ``--scenes`` (files, or every ``*.json`` of a folder, sorted)."""
     paths = []
-    for s in a.scenes:
+    for s in scenes:
         paths += sorted(glob.glob(os.path.join(s, "*.json"))) if os.path.isdir(s) else [s]
+    return paths
+
+
+def load_candidates(a):
+    """(candidates float64 (N, T, 3), sampled rows or None, candidates sha256) of ``--candidates`` / ``--sample``
+    (``default_rng(--seed)``, sorted) / ``--limit``."""
     cands = np.load(a.candidates).astype(np.float64)
     rows = None
     if a.sample:
@@ -222,7 +243,12 @@ def main() -> None:
         cands = cands[rows]
     if a.limit:
         cands = cands[: a.limit]
-    cand_sha = hashlib.sha256(np.ascontiguousarray(cands).tobytes()).hexdigest()
+    return cands, rows, hashlib.sha256(np.ascontiguousarray(cands).tobytes()).hexdigest()
+
+
+def write_scene_fixtures(a, paths, n: int, cand_sha: str, score, finish) -> None:
+    """``<out>/<scene>.npz`` of every scene not written yet: ``score(path)``'s arrays, the interval, the scene's and
+    the candidates' sha256, then ``finish(res)`` (the maker's own members); written atomically."""
     os.makedirs(a.out, exist_ok=True)
     for p in paths:
         name = os.path.basename(p)[:-5]
@@ -230,11 +256,37 @@ def main() -> None:
         if os.path.exists(dst):
             print(f"skip {name} (exists)")
             continue
-        res = score_scene(p, cands, a.interval, a.unfiltered)
+        res = score(p)
         res["interval"] = np.float64(a.interval)
         res["scene_sha256"] = np.array(nv2.file_sha256(p))
         res["scene_name"] = np.array(name)
         res["candidates_sha256"] = np.array(cand_sha)
+        finish(res)
+        tmp = dst + ".tmp.npz"
+        np.savez_compressed(tmp, **res)
+        os.replace(tmp, dst)
+        print(f"{name}: {n} candidates, {float(res['elapsed_s']):.1f} s, valid {int(res['valid'].sum())}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_fixture_args(
+        ap,
+        sample_help="score N rows drawn with numpy default_rng(--seed), sorted (anchor_rows)",
+        limit_help="score only the first N candidates (tests of the tool)",
+    )
+    ap.add_argument("--unfiltered", action="store_true", help="also score with human_penalty_filter off (u_*)")
+    ap.add_argument("--compact", action="store_true")
+    ap.add_argument("--vocab-sha256", default="")
+    a = ap.parse_args()
+    nv2.setup_reference_paths(a.navsim, a.nuplan)
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    paths = scene_paths(a.scenes)
+    cands, rows, cand_sha = load_candidates(a)
+
+    def finish(res):
         if rows is not None:
             res["anchor_rows"] = rows.astype(np.int64)
         if a.compact:
@@ -247,10 +299,10 @@ def main() -> None:
             res["vocab_sha256"] = np.array(a.vocab_sha256)
         else:
             res["candidates"] = cands
-        tmp = dst + ".tmp.npz"
-        np.savez_compressed(tmp, **res)
-        os.replace(tmp, dst)
-        print(f"{name}: {len(cands)} candidates, {float(res['elapsed_s']):.1f} s, valid {int(res['valid'].sum())}")
+
+    write_scene_fixtures(
+        a, paths, len(cands), cand_sha, lambda p: score_scene(p, cands, a.interval, a.unfiltered), finish
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 from typing import Any, Dict, List
 
 import numpy as np
@@ -154,12 +153,7 @@ def build_metric_cache_v2(scene_or_path):
     from navsim.common.enums import SceneFrameType
     from navsim.planning.metric_caching.metric_cache import MapParameters, MetricCache
 
-    if isinstance(scene_or_path, (str, os.PathLike)):
-        path = Path(scene_or_path)
-        scene = load_scene(path)
-    else:
-        scene = scene_or_path
-        path = Path(f"{scene.get('name', 'scene')}.json")
+    scene, path = nfj.scene_and_path(scene_or_path)
     vp = nfj.vehicle_parameters_from_json(scene)
     ego_state = nfj.build_ego_state(scene, vp)
     observation, tracks = build_observation_v2(scene)

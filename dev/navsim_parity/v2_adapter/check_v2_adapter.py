@@ -8,8 +8,8 @@ cache (``tests/fixtures/navsim_v2/edge/<scene>.npz``). A metric cache holds no p
 compared and the score is compared with NAVSIM's one-stage score without EC (recomputed from its metrics with the
 14 weights). Exit 0 when every discrete metric is equal on every candidate and |dEP|, |dEPDMS| <= 1e-9.
 
-    /work/navsim_ref_v2/venv/bin/python dev/navsim_parity/v2_adapter/check_v2_adapter.py \\
-        --navsim /work/navsim_ref_v2/navsim --nuplan /work/navsim_ref_v2/nuplan-devkit
+    $REF_V2/venv/bin/python dev/navsim_parity/v2_adapter/check_v2_adapter.py \\
+        --navsim $REF_V2/navsim --nuplan $REF_V2/nuplan-devkit
 """
 
 from __future__ import annotations

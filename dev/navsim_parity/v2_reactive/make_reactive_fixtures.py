@@ -14,9 +14,9 @@ stand-in of ``NuPlanMap`` for the calls the IDM code makes: ``is_in_layer`` (LAN
 scene's ``lane_graph`` block), ``speed_limit_mps``, no outgoing edges / traffic lights / stop lines (never
 read: the metric cache has no ``traffic_light_status``).
 
-    PY=/work/navsim_ref_v2/venv/bin/python
-    $PY dev/navsim_parity/v2_reactive/make_reactive_fixtures.py --navsim /work/navsim_ref_v2/navsim \\
-        --nuplan /work/navsim_ref_v2/nuplan-devkit --scenes tests/fixtures/navsim_v2_reactive/scenes \\
+    PY=$REF_V2/venv/bin/python
+    $PY dev/navsim_parity/v2_reactive/make_reactive_fixtures.py --navsim $REF_V2/navsim \\
+        --nuplan $REF_V2/nuplan-devkit --scenes tests/fixtures/navsim_v2_reactive/scenes \\
         --candidates tests/fixtures/navsim/candidates_small.npy --interval 0.5 --out tests/fixtures/navsim_v2_reactive
 
 Output ``<out>/<scene>.npz``: the ``../v2/make_v2_fixtures.py`` per-candidate columns (nc dac ddc tlc ep ttc
@@ -28,8 +28,6 @@ poses of the vehicles in the observation the scorer got (step 0 = current frame)
 from __future__ import annotations
 
 import argparse
-import glob
-import hashlib
 import os
 import sys
 import time
@@ -153,7 +151,6 @@ def score_scene(path: str, candidates: np.ndarray, interval: float) -> Dict[str,
     from nuplan.common.actor_state.tracked_objects_types import TrackedObjectType
     from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
     from navsim.common.dataclasses import Trajectory
-    from navsim.evaluate.pdm_score import pdm_score
 
     scene = nv2.load_scene(path)
     mc = nv2.build_metric_cache_v2(path)
@@ -166,41 +163,27 @@ def score_scene(path: str, candidates: np.ndarray, interval: float) -> Dict[str,
         for o in mc.current_tracked_objects[0].tracked_objects.get_tracked_objects_of_type(TrackedObjectType.VEHICLE)
     ]
     captured: Dict[str, object] = {}
-    orig_score, orig_env = scorer.score_proposals, policy.simulate_environment
-
-    def _capture(*args, **kwargs):
-        res = orig_score(*args, **kwargs)
-        if scorer._num_proposals == 2:
-            captured["progress_raw"] = float(scorer._progress_raw[1])
-        return res
+    orig_env = policy.simulate_environment
 
     def _env(states, metric_cache):
         out = orig_env(states, metric_cache)
         captured.setdefault("tracks", out)  # the candidate's world (the human's comes second)
         return out
 
-    scorer.score_proposals = _capture
+    orig_score = mv2.capture_progress(scorer, captured)
     policy.simulate_environment = _env
     N = len(candidates)
-    cols = {k: np.full(N, np.nan) for k in list(mv2.METRICS) + ["ec", "score", "pdm_score", "progress_raw"]}
+    cols = {k: np.full(N, np.nan) for k in mv2.ROW_COLUMNS}
     valid = np.zeros(N, dtype=bool)
     vp = np.zeros((N, len(veh_tokens), 41), dtype=bool)
     vpose = np.zeros((N, len(veh_tokens), 41, 3))
+    objects = (sampling, simulator, scorer, policy)
     t0 = time.time()
     for i in range(N):
         try:
             traj = Trajectory(poses=candidates[i], trajectory_sampling=cand_sampling)
             captured.clear()
-            row, sim_states = pdm_score(mc, traj, sampling, simulator, scorer, policy)
-            for k, v in mv2.METRICS.items():
-                cols[k][i] = float(row[v].iloc[0])
-            ec = np.nan
-            if prev is not None:
-                ec = mv2.two_frame_ec(sim_states, int(scene["ego"]["time_us"]), prev[0], prev[1], sampling)
-            cols["ec"][i] = ec
-            cols["score"][i] = mv2.final_score(row.iloc[0], ec)
-            cols["pdm_score"][i] = float(row["pdm_score"].iloc[0])
-            cols["progress_raw"][i] = captured.get("progress_raw", np.nan)
+            mv2.fill_candidate_row(cols, i, mc, scene, prev, traj, objects, captured)
             vp[i], vpose[i] = vehicle_world(captured["tracks"], veh_tokens)
             valid[i] = True
         except Exception as e:  # recorded as invalid, as NAVSIM's script does
@@ -220,58 +203,27 @@ def score_scene(path: str, candidates: np.ndarray, interval: float) -> Dict[str,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--navsim", required=True)
-    ap.add_argument("--nuplan", required=True)
-    ap.add_argument("--scenes", nargs="+", required=True, help="JSON files or folders")
-    ap.add_argument("--candidates", required=True)
-    ap.add_argument("--interval", type=float, required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--limit", type=int, default=0)
-    ap.add_argument(
-        "--sample",
-        type=int,
-        default=0,
-        help="N rows drawn with default_rng(--seed), sorted; stored as anchor_rows, the candidates not stored",
+    mv2.add_fixture_args(
+        ap,
+        sample_help="N rows drawn with default_rng(--seed), sorted; stored as anchor_rows, the candidates not stored",
     )
-    ap.add_argument("--seed", type=int, default=20251215)
     a = ap.parse_args()
     nv2.setup_reference_paths(a.navsim, a.nuplan)
     import warnings
 
     warnings.filterwarnings("ignore")
-    paths = []
-    for s in a.scenes:
-        paths += sorted(glob.glob(os.path.join(s, "*.json"))) if os.path.isdir(s) else [s]
-    cands = np.load(a.candidates).astype(np.float64)
-    rows = None
+    paths = mv2.scene_paths(a.scenes)
     vocab_sha = nv2.file_sha256(a.candidates)
-    if a.sample:
-        rows = np.sort(np.random.default_rng(a.seed).choice(len(cands), a.sample, replace=False))
-        cands = cands[rows]
-    if a.limit:
-        cands = cands[: a.limit]
-    cand_sha = hashlib.sha256(np.ascontiguousarray(cands).tobytes()).hexdigest()
-    os.makedirs(a.out, exist_ok=True)
-    for p in paths:
-        name = os.path.basename(p)[:-5]
-        dst = os.path.join(a.out, name + ".npz")
-        if os.path.exists(dst):
-            print(f"skip {name} (exists)")
-            continue
-        res = score_scene(p, cands, a.interval)
-        res["interval"] = np.float64(a.interval)
-        res["scene_sha256"] = np.array(nv2.file_sha256(p))
-        res["scene_name"] = np.array(name)
-        res["candidates_sha256"] = np.array(cand_sha)
+    cands, rows, cand_sha = mv2.load_candidates(a)
+
+    def finish(res):
         if rows is None:
             res["candidates"] = cands
         else:
             res["anchor_rows"] = rows.astype(np.int64)
             res["vocab_sha256"] = np.array(vocab_sha)
-        tmp = dst + ".tmp.npz"
-        np.savez_compressed(tmp, **res)
-        os.replace(tmp, dst)
-        print(f"{name}: {len(cands)} candidates, {float(res['elapsed_s']):.1f} s, valid {int(res['valid'].sum())}")
+
+    mv2.write_scene_fixtures(a, paths, len(cands), cand_sha, lambda p: score_scene(p, cands, a.interval), finish)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,8 @@ metric values. Runs NAVSIM's own ``create_scene_aggregators``, ``compute_final_s
 ``calculate_individual_mapping_scores`` (imported from ``navsim.planning.script.run_pdm_score``) and stores
 inputs and outputs in ``tests/fixtures/navsim_v2_reactive/two_stage.npz``.
 
-    /work/navsim_ref_v2/venv/bin/python dev/navsim_parity/v2_reactive/make_two_stage_fixture.py \\
-        --navsim /work/navsim_ref_v2/navsim --nuplan /work/navsim_ref_v2/nuplan-devkit
+    $REF_V2/venv/bin/python dev/navsim_parity/v2_reactive/make_two_stage_fixture.py \\
+        --navsim $REF_V2/navsim --nuplan $REF_V2/nuplan-devkit
 """
 
 from __future__ import annotations
@@ -25,18 +25,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "v2"))
 ROOT = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
 
+import make_v2_fixtures as mv2  # noqa: E402
 import navsim_v2_from_json as nv2  # noqa: E402
 
-METRICS = [
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-]
+METRICS = list(mv2.METRICS.values())  # NAVSIM v2.2's score-row columns, in the order of the table's metrics
 
 
 def states_series(rng, x0, y0, h0, v0, jerky=False):

@@ -12,9 +12,9 @@ that returns ``trajectories.json``'s poses for the token, the scene filter), ``b
 ``Sequential``) and ``build_logger``. The IDM map is ``make_reactive_fixtures.LaneGraphMapApi`` of each frame's
 lane graph (``map_name`` = the token).
 
-    PY=/work/navsim_ref_v2/venv/bin/python
-    $PY dev/navsim_parity/v2_reactive/make_two_stage_run_fixture.py --navsim /work/navsim_ref_v2/navsim \\
-        --nuplan /work/navsim_ref_v2/nuplan-devkit --frames /tmp/two_stage_run
+    PY=$REF_V2/venv/bin/python
+    $PY dev/navsim_parity/v2_reactive/make_two_stage_run_fixture.py --navsim $REF_V2/navsim \\
+        --nuplan $REF_V2/nuplan-devkit --frames /tmp/two_stage_run
 
 Writes ``<frames>/navsim_two_stage.csv`` (NAVSIM's file, renamed from its timestamp) and
 ``<frames>/navsim_rows.npz`` (per token: the score row's numbers before aggregation, the simulated states).
