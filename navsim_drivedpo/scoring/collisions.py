@@ -16,6 +16,7 @@ import numpy as np
 import shapely
 
 from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
+from ..simulation.backend import Stage
 from .scene_context import STOPPED_SPEED, ScoringContext
 
 EGO_RADIUS = float(np.hypot(HALF_LENGTH, HALF_WIDTH))
@@ -185,6 +186,55 @@ def compiled_nc_ttc_contacts(ctx, states, coords, cos, sin):
     return (p[nc], t[nc], o[nc]), (p[~nc], t[~nc], o[~nc], si[~nc] - 1)
 
 
+class _NumpyContacts:
+    """The contact search of NC and TTC in numpy (:func:`box_contacts`)."""
+
+    @staticmethod
+    def nc_contacts(ctx, states, coords, cos, sin):
+        """(p, t, o): the first contact step t of every (candidate p, object o) at offset 0."""
+        return box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
+
+    @staticmethod
+    def ttc_contacts(ctx, states, coords, cos, sin):
+        """(p, t, o, offset index): for every TTC offset s of TTC_OFFSETS, the first contact t of every (p, o) of
+        the ego box projected s x 0.1 s ahead at its speed (steps with speed >= TTC_SPEED only)."""
+        speeds = np.hypot(states[..., 3], states[..., 4])
+        dxy = np.stack([cos * speeds, sin * speeds], axis=-1)  # (P, T, 2)
+        moving = speeds >= TTC_SPEED
+        ps, ts, os_, sis = [], [], [], []
+        for si, s in enumerate(TTC_OFFSETS):
+            shift = dxy * (float(s) * 0.1)
+            p, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4] + shift, cos, sin, s, moving, shift, True)
+            ps.append(p)
+            ts.append(t)
+            os_.append(o)
+            sis.append(np.full(len(p), si))
+        return np.concatenate(ps), np.concatenate(ts), np.concatenate(os_), np.concatenate(sis)
+
+    @staticmethod
+    def nc_ttc_contacts(ctx, states, coords, cos, sin):
+        """None: the numpy search runs once per metric (no fused pass)."""
+        return None
+
+
+class _CompiledContacts:
+    """The contact search with the compiled broad phase (:func:`compiled_contacts`)."""
+
+    @staticmethod
+    def nc_contacts(ctx, states, coords, cos, sin):
+        return compiled_contacts(ctx, states, coords, cos, sin)[:3]
+
+    @staticmethod
+    def ttc_contacts(ctx, states, coords, cos, sin):
+        return compiled_contacts(ctx, states, coords, cos, sin, TTC_OFFSETS, True)
+
+    nc_ttc_contacts = staticmethod(compiled_nc_ttc_contacts)
+
+
+#: the contact search of NC and TTC, numpy and compiled (the same contacts, listed in different orders)
+COLLISIONS = Stage("NC / TTC contacts", numpy=_NumpyContacts, numba=_CompiledContacts)
+
+
 #: where our vectorized angle is this close to a decision (|dot| = 1, where arccos turns NaN, or the 30 / 150 deg
 #: thresholds), nuPlan's own arithmetic decides (:func:`_relative_angle`)
 _DOT_EDGE = 1e-12
@@ -247,12 +297,7 @@ def no_at_fault_collisions(
     if O == 0:
         return nc
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
-    if contacts is not None:
-        c, t, o = contacts
-    elif backend == "numba":
-        c, t, o, _ = compiled_contacts(ctx, states, coords, cos, sin)
-    else:
-        c, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4], cos, sin, 0, first_only=True)
+    c, t, o = contacts if contacts is not None else COLLISIONS(backend).nc_contacts(ctx, states, coords, cos, sin)
     c, o, t = _first_events(P, O, c, o, t)
     if len(c) == 0:
         return nc
@@ -288,23 +333,8 @@ def time_to_collision(
         return ttc
     cos, sin = trig if trig is not None else (np.cos(states[..., 2]), np.sin(states[..., 2]))
     n_off = len(TTC_OFFSETS)
-    if contacts is not None or backend == "numba":
-        got = contacts if contacts is not None else compiled_contacts(ctx, states, coords, cos, sin, TTC_OFFSETS, True)
-        p, t, o, si = got
-        c, o, ordr = _first_events(P, O, p, o, t * n_off + si)
-    else:
-        speeds = np.hypot(states[..., 3], states[..., 4])
-        dxy = np.stack([cos * speeds, sin * speeds], axis=-1)  # (P, T, 2)
-        moving = speeds >= TTC_SPEED
-        cs, os_, ords = [], [], []
-        for si, s in enumerate(TTC_OFFSETS):
-            dt = float(s) * 0.1
-            shift = dxy * dt
-            p, t, o = box_contacts(ctx, coords[:, :, :4], coords[:, :, 4] + shift, cos, sin, s, moving, shift, True)
-            cs.append(p)
-            os_.append(o)
-            ords.append(t * n_off + si)
-        c, o, ordr = _first_events(P, O, np.concatenate(cs), np.concatenate(os_), np.concatenate(ords))
+    p, t, o, si = contacts if contacts is not None else COLLISIONS(backend).ttc_contacts(ctx, states, coords, cos, sin)
+    c, o, ordr = _first_events(P, O, p, o, t * n_off + si)
     if len(c) == 0:
         return ttc
     t = ordr // n_off

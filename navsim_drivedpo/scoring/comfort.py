@@ -17,6 +17,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..simulation.backend import Stage
+
 LON_ACC = (-4.05, 2.40)
 LAT_ACC = 4.89
 JERK = 8.37
@@ -167,3 +169,15 @@ def comfort_compiled(states: np.ndarray) -> np.ndarray:
     yaw_rate = savgol(uh, 5, 2, 1, dx)
     bounds = np.array([LON_ACC[0], LON_ACC[1], LAT_ACC, JERK, LON_JERK, YAW_ACC, YAW_RATE])
     return comfort_bounds(lon, lat, mag_jerk, lon_jerk, yaw_acc, yaw_rate, bounds, has_lat)
+
+
+class _NumpyComfort:
+    comfort = staticmethod(comfort)
+
+
+class _CompiledComfort:
+    comfort = staticmethod(comfort_compiled)
+
+
+#: comfort C, numpy and compiled (the same values)
+COMFORT = Stage("comfort", numpy=_NumpyComfort, numba=_CompiledComfort)

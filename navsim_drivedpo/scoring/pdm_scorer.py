@@ -14,13 +14,12 @@ from typing import Dict, Optional
 import numpy as np
 
 from ..scenes.metric_scene import MetricScene
-from ..simulation.backend import resolve_backend
-from ..simulation.pdm_simulator import simulate, simulate_with_boxes
-from ..simulation.trajectory_interpolation import candidates_to_global_states
-from .collisions import compiled_nc_ttc_contacts, no_at_fault_collisions, time_to_collision
-from .comfort import comfort, comfort_compiled
+from ..simulation.backend import Stage, resolve_backend
+from ..simulation.trajectory_interpolation import global_states_and_trig
+from .collisions import COLLISIONS, no_at_fault_collisions, time_to_collision
+from .comfort import COMFORT
 from .ego_areas import DIRECT_BELOW, ego_areas
-from .ego_geometry import ego_coords
+from .motion import MOTION
 from .metric_sets import V1_1
 from . import SCORER_VERSION
 from .scene_context import ScoringContext
@@ -70,27 +69,43 @@ class PDMScores:
         return {k: getattr(self, k) for k in ("nc", "dac", "ddc", "ep", "ttc", "c", "score", "progress_raw")}
 
 
+class _NumpyDDC:
+    @staticmethod
+    def oncoming_progress_max(coords: np.ndarray, oncoming: np.ndarray, horizon: int) -> np.ndarray:
+        """(P,) the largest progress [m] of the box centre on oncoming steps over any window of ``horizon`` + 1
+        steps, by NAVSIM's slice sums (same summation order, so threshold decisions match bit for bit)."""
+        centers = coords[:, :, 4]
+        prog = np.zeros(oncoming.shape)
+        prog[:, 1:] = np.linalg.norm(centers[:, 1:] - centers[:, :-1], axis=-1)
+        prog[~oncoming] = 0.0
+        T = prog.shape[1]
+        m = np.zeros(len(prog))
+        rows = np.flatnonzero(prog.any(axis=1))  # rows with no oncoming progress have all window sums 0
+        if len(rows):
+            sub = prog[rows]
+            window = np.stack([sub[:, max(0, t - horizon) : t + 1].sum(axis=-1) for t in range(T)], axis=-1)
+            m[rows] = window.max(axis=-1)
+        return m
+
+
+class _CompiledDDC:
+    @staticmethod
+    def oncoming_progress_max(coords: np.ndarray, oncoming: np.ndarray, horizon: int) -> np.ndarray:
+        """:meth:`_NumpyDDC.oncoming_progress_max` compiled (:func:`.kernels.oncoming_progress_max`), the same sums."""
+        from .kernels import oncoming_progress_max
+
+        return oncoming_progress_max(coords, oncoming, horizon)
+
+
+#: DDC's window sums, numpy and compiled
+DDC = Stage("DDC", numpy=_NumpyDDC, numba=_CompiledDDC)
+
+
 def driving_direction_compliance(coords: np.ndarray, oncoming: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """(P,) DDC {0, 0.5, 1} of box coordinates ``coords`` (P, T, 5, 2) and the ONCOMING_TRAFFIC area ``oncoming``
     (P, T): the largest progress [m] of the box centre on oncoming steps over any window of DDC_HORIZON + 1
     steps, against DDC_COMPLIANCE / DDC_VIOLATION (NAVSIM's summation order, so thresholds match bit for bit)."""
-    if backend == "numba":
-        from .kernels import oncoming_progress_max
-
-        m = oncoming_progress_max(coords, oncoming, DDC_HORIZON)
-        return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
-    centers = coords[:, :, 4]
-    prog = np.zeros(oncoming.shape)
-    prog[:, 1:] = np.linalg.norm(centers[:, 1:] - centers[:, :-1], axis=-1)
-    prog[~oncoming] = 0.0
-    T = prog.shape[1]
-    m = np.zeros(len(prog))
-    rows = np.flatnonzero(prog.any(axis=1))  # rows with no oncoming progress have all window sums 0
-    if len(rows):
-        sub = prog[rows]
-        # same slice sums as NAVSIM (same summation order), so threshold decisions match bit for bit
-        window = np.stack([sub[:, max(0, t - DDC_HORIZON) : t + 1].sum(axis=-1) for t in range(T)], axis=-1)
-        m[rows] = window.max(axis=-1)
+    m = DDC(backend).oncoming_progress_max(coords, oncoming, DDC_HORIZON)
     return np.where(m < DDC_COMPLIANCE, 1.0, np.where(m < DDC_VIOLATION, 0.5, 0.0))
 
 
@@ -108,18 +123,14 @@ def score_proposals(
     a dict that receives the CPU seconds of each stage (added to what it holds)."""
     backend = resolve_backend(backend)
     tick = StageTimer(stage_times)
-    if backend == "numba":
-        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state, pose_trig)
-        trig = (cos, sin)
-    else:
-        states = simulate(global_poses, ctx.start_state, backend)
-        coords, trig = ego_coords(states), None
+    states, coords, trig = MOTION(backend).simulate_boxes(global_poses, ctx.start_state, pose_trig)
     tick("simulation + boxes")
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     tick("ego areas")
     nc_contacts = ttc_contacts = None
-    if backend == "numba" and len(ctx.objects.tokens):
-        nc_contacts, ttc_contacts = compiled_nc_ttc_contacts(ctx, states, coords, cos, sin)  # one pass for both
+    paired = COLLISIONS(backend).nc_ttc_contacts(ctx, states, coords, *trig) if len(ctx.objects.tokens) else None
+    if paired is not None:  # one pass for both metrics (the compiled broad phase)
+        nc_contacts, ttc_contacts = paired
         tick("NC + TTC broad phase")
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, trig, nc_contacts)
     tick("NC")
@@ -130,7 +141,7 @@ def score_proposals(
     tick("progress")
     ttc = time_to_collision(ctx, states, coords, multiple, non_drivable, backend, trig, ttc_contacts)
     tick("TTC")
-    c = comfort_compiled(states) if backend == "numba" else comfort(states)
+    c = COMFORT(backend).comfort(states)
     tick("comfort")
     return ProposalMetrics(nc, dac, ddc, ttc, c, progress, states if keep_states else None)
 
@@ -178,14 +189,9 @@ class PDMScorer(ChunkedScorer):
     def chunk(self, call: Call, ctx: ScoringContext, candidates: np.ndarray) -> Dict[str, np.ndarray]:
         scene, backend, stage_times = call.scene, call.backend, call.options.get("stage_times")
         args = (candidates, call.interval_s, scene.ego.rear_axle, int(scene.ego.time_us), backend)
-        if backend == "numba":
-            poses, sin, cos = candidates_to_global_states(*args, return_trig=True)
-            call.tick("stage A (poses -> 41 states)")
-            part = score_proposals(ctx, poses, call.return_states, backend, (sin, cos), stage_times)
-        else:
-            poses = candidates_to_global_states(*args)
-            call.tick("stage A (poses -> 41 states)")
-            part = score_proposals(ctx, poses, call.return_states, backend, stage_times=stage_times)
+        poses, trig = global_states_and_trig(*args)
+        call.tick("stage A (poses -> 41 states)")
+        part = score_proposals(ctx, poses, call.return_states, backend, trig, stage_times)
         call.tick.restart()
         out = {k: getattr(part, k) for k in self.per_proposal}
         if call.return_states:

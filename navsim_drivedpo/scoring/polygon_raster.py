@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from ..simulation.backend import Stage
+
 
 class MapRaster:
     """Membership of many points in many polygons (strict interior), as bitmasks, exactly as shapely.
@@ -76,21 +78,7 @@ class MapRaster:
         fi, fj = np.meshgrid(np.arange(coarse), np.arange(coarse), indexing="ij")
         fi, fj = fi.ravel(), fj.ravel()
         inside = self.inside.reshape(self.nx, self.ny, self.W)
-        if backend == "numba":
-            from .kernels import raster_fill
-
-            geom = self._geom = polygon_segment_bands(polygons)
-            raster_fill(inside, bi.astype(np.int64), pi.astype(np.int64), interior, gx, gy, fx, fy, coarse, ncy, geom)
-            return
-        for b, p, full in zip(bi, pi, interior):
-            w, bit = divmod(int(p), 64)
-            val = np.uint64(1) << np.uint64(bit)
-            i0, j0 = (b // ncy) * coarse, (b % ncy) * coarse
-            if full:
-                inside[i0 : i0 + coarse, j0 : j0 + coarse, w] |= val
-            else:
-                ok = shapely.contains_xy(polygons[p], gx[b] + fx, gy[b] + fy)
-                inside[i0 + fi[ok], j0 + fj[ok], w] |= val
+        RASTER(backend).fill(self, inside, bi, pi, interior, (gx, gy), (fx, fy), (fi, fj), coarse, ncy)
 
     def _boundary_cells(self, polygon) -> np.ndarray:
         cell = self.cell
@@ -138,55 +126,9 @@ class MapRaster:
     def membership(self, x: np.ndarray, y: np.ndarray, backend: str = "numpy") -> np.ndarray:
         """(M,) points -> (M, W) uint64 bitmasks: bit p of word p // 64 set iff polygon p strictly contains the
         point. ``backend`` "numba": all in compiled code (:func:`.kernels.membership_exact`)."""
-        M = len(x)
-        if self.P == 0 or M == 0:
-            return np.zeros((M, self.W), dtype=np.uint64)
-        if backend == "numba":
-            return self._membership_compiled(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-        if getattr(self, "_ex_cnt", None) is None:
-            self._ex_cnt = np.diff(self.ex_ptr).astype(np.int32)
-        ix = np.floor((x - self.x0) / self.cell).astype(np.int64)
-        iy = np.floor((y - self.y0) / self.cell).astype(np.int64)
-        if ix.min() >= 0 and ix.max() < self.nx and iy.min() >= 0 and iy.max() < self.ny:  # the usual case
-            r = None
-            lin = ix * self.ny + iy
-        else:
-            inr = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
-            r = np.flatnonzero(inr)
-            lin = ix[r] * self.ny + iy[r]
-        if self.W == 1:
-            got = self.inside[:, 0][lin]
-            out = got[:, None] if r is None else None
-        else:
-            got = self.inside[lin]
-            out = got if r is None else None
-        if out is None:
-            out = np.zeros((M, self.W), dtype=np.uint64)
-            out[r] = got.reshape(len(r), self.W)
-        cnt = self._ex_cnt[lin]
-        has = np.flatnonzero(cnt)
-        if len(has):
-            c = cnt[has].astype(np.int64)
-            pts = np.repeat(has if r is None else r[has], c)
-            start = np.repeat(self.ex_ptr[lin[has]], c)
-            offs = np.arange(len(pts)) - np.repeat(np.cumsum(c) - c, c)
-            poly = self.ex_poly[start + offs]
-            order = np.argsort(poly, kind="stable")
-            poly, pts = poly[order], pts[order]
-            bounds = np.searchsorted(poly, np.arange(self.P + 1))
-            for p in np.unique(poly):
-                sel = pts[bounds[p] : bounds[p + 1]]
-                w, bit = divmod(int(p), 64)
-                val = np.uint64(1) << np.uint64(bit)
-                hit = shapely.contains_xy(self.polygons[p], x[sel], y[sel])
-                out[sel, w] &= ~val  # exact answer replaces the cell's bit
-                out[sel[hit], w] |= val
-        if r is not None:
-            rest = np.setdiff1d(np.arange(M), r, assume_unique=True)
-            for p in range(self.P):
-                hit = shapely.contains_xy(self.polygons[p], x[rest], y[rest])
-                out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
-        return out
+        if self.P == 0 or len(x) == 0:
+            return np.zeros((len(x), self.W), dtype=np.uint64)
+        return RASTER(backend).membership(self, x, y)
 
     def compiled_inputs(self):
         """The raster and the polygons as the compiled kernels take them (:mod:`.kernels`): grid
@@ -199,12 +141,102 @@ class MapRaster:
             got = self._compiled = (grid, self.inside, self.ex_ptr, self.ex_poly, geom)
         return got
 
-    def _membership_compiled(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """:meth:`membership` in compiled code: the raster look-up and GEOS's point-in-polygon for the points in
-        EXACT cells and outside the raster (:func:`.kernels.membership_exact`), the same bits."""
+
+class _NumpyRaster:
+    """The raster's fill and look-up in numpy, with ``shapely.contains_xy`` for the exact cells (the reference)."""
+
+    @staticmethod
+    def fill(raster: MapRaster, inside, bi, pi, interior, coarse_xy, fine_xy, fine_ij, coarse: int, ncy: int) -> None:
+        """Set the INSIDE bits ``inside`` (nx, ny, W) of the (coarse box ``bi``, polygon ``pi``) pairs: whole
+        coarse cells where ``interior``, else the fine cells whose centre the polygon strictly contains."""
+        gx, gy = coarse_xy
+        fx, fy = fine_xy
+        fi, fj = fine_ij
+        for b, p, full in zip(bi, pi, interior):
+            w, bit = divmod(int(p), 64)
+            val = np.uint64(1) << np.uint64(bit)
+            i0, j0 = (b // ncy) * coarse, (b % ncy) * coarse
+            if full:
+                inside[i0 : i0 + coarse, j0 : j0 + coarse, w] |= val
+            else:
+                ok = shapely.contains_xy(raster.polygons[p], gx[b] + fx, gy[b] + fy)
+                inside[i0 + fi[ok], j0 + fj[ok], w] |= val
+
+    @staticmethod
+    def membership(raster: MapRaster, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`MapRaster.membership` of M >= 1 points, for a raster with polygons."""
+        M = len(x)
+        if getattr(raster, "_ex_cnt", None) is None:
+            raster._ex_cnt = np.diff(raster.ex_ptr).astype(np.int32)
+        ix = np.floor((x - raster.x0) / raster.cell).astype(np.int64)
+        iy = np.floor((y - raster.y0) / raster.cell).astype(np.int64)
+        if ix.min() >= 0 and ix.max() < raster.nx and iy.min() >= 0 and iy.max() < raster.ny:  # the usual case
+            r = None
+            lin = ix * raster.ny + iy
+        else:
+            inr = (ix >= 0) & (ix < raster.nx) & (iy >= 0) & (iy < raster.ny)
+            r = np.flatnonzero(inr)
+            lin = ix[r] * raster.ny + iy[r]
+        if raster.W == 1:
+            got = raster.inside[:, 0][lin]
+            out = got[:, None] if r is None else None
+        else:
+            got = raster.inside[lin]
+            out = got if r is None else None
+        if out is None:
+            out = np.zeros((M, raster.W), dtype=np.uint64)
+            out[r] = got.reshape(len(r), raster.W)
+        cnt = raster._ex_cnt[lin]
+        has = np.flatnonzero(cnt)
+        if len(has):
+            c = cnt[has].astype(np.int64)
+            pts = np.repeat(has if r is None else r[has], c)
+            start = np.repeat(raster.ex_ptr[lin[has]], c)
+            offs = np.arange(len(pts)) - np.repeat(np.cumsum(c) - c, c)
+            poly = raster.ex_poly[start + offs]
+            order = np.argsort(poly, kind="stable")
+            poly, pts = poly[order], pts[order]
+            bounds = np.searchsorted(poly, np.arange(raster.P + 1))
+            for p in np.unique(poly):
+                sel = pts[bounds[p] : bounds[p + 1]]
+                w, bit = divmod(int(p), 64)
+                val = np.uint64(1) << np.uint64(bit)
+                hit = shapely.contains_xy(raster.polygons[p], x[sel], y[sel])
+                out[sel, w] &= ~val  # exact answer replaces the cell's bit
+                out[sel[hit], w] |= val
+        if r is not None:
+            rest = np.setdiff1d(np.arange(M), r, assume_unique=True)
+            for p in range(raster.P):
+                hit = shapely.contains_xy(raster.polygons[p], x[rest], y[rest])
+                out[rest[hit], p // 64] |= np.uint64(1) << np.uint64(p % 64)
+        return out
+
+
+class _CompiledRaster:
+    """The same fill and look-up compiled, GEOS's point-in-polygon included (:mod:`.kernels`), the same bits."""
+
+    @staticmethod
+    def fill(raster: MapRaster, inside, bi, pi, interior, coarse_xy, fine_xy, fine_ij, coarse: int, ncy: int) -> None:
+        """:meth:`_NumpyRaster.fill` by :func:`.kernels.raster_fill`; keeps the polygons' segment bands for the
+        compiled queries (:meth:`MapRaster.compiled_inputs`)."""
+        from .kernels import raster_fill
+
+        geom = raster._geom = polygon_segment_bands(raster.polygons)
+        bi, pi = bi.astype(np.int64), pi.astype(np.int64)
+        raster_fill(inside, bi, pi, interior, *coarse_xy, *fine_xy, coarse, ncy, geom)
+
+    @staticmethod
+    def membership(raster: MapRaster, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The raster look-up and GEOS's point-in-polygon for the points in EXACT cells and outside the raster
+        (:func:`.kernels.membership_exact`), the same bits."""
         from .kernels import membership_exact
 
-        return membership_exact(np.stack([x, y], axis=-1), *self.compiled_inputs())
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        return membership_exact(np.stack([x, y], axis=-1), *raster.compiled_inputs())
+
+
+#: the map raster's fill and look-up, numpy and compiled
+RASTER = Stage("map raster", numpy=_NumpyRaster, numba=_CompiledRaster)
 
 
 SEGMENTS_PER_BAND = 2  # y-bands per polygon: about one per this many segments (at most MAX_BANDS)

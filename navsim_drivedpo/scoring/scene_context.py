@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 
 from ..scenes.metric_scene import DRIVABLE_LAYERS, LANE_LAYERS, NUM_OBS_STEPS, ZERO_PENALTY_TYPES, MetricScene
+from ..simulation.backend import Stage
 from ..simulation.pdm_simulator import initial_state_array
 from ..simulation.trajectory_interpolation import ego_start_pose, reference_to_global_states
 from .ego_geometry import box_corners
@@ -105,24 +106,7 @@ class ScoringContext:
         """(P,) raw progress [m] along the centreline of proposals' box coordinates ``coords`` (P, T, 5, 2):
         arc length of the last box centre's projection minus the first's, clipped at 0 (NAVSIM's
         ``ego_progress`` before normalisation)."""
-        first = coords[:, 0, 4]
-        if backend == "numba":
-            from .kernels import locate_points
-
-            line = self.centerline_xy
-            end_x, end_y = np.ascontiguousarray(coords[:, -1, 4, 0]), np.ascontiguousarray(coords[:, -1, 4, 1])
-            end = locate_points(line, end_x, end_y)
-            if np.all(first == first[0]):
-                start = locate_points(line, first[:1, 0].copy(), first[:1, 1].copy())
-            else:
-                start = locate_points(line, np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1]))
-            return np.clip(end - start, 0.0, None)
-        if np.all(first == first[0]):  # every proposal starts from the same simulated state
-            start = np.full(len(coords), shapely.line_locate_point(self.centerline, shapely.Point(first[0])))
-        else:
-            start = shapely.line_locate_point(self.centerline, shapely.points(first))
-        end = shapely.line_locate_point(self.centerline, shapely.points(coords[:, -1, 4]))
-        return np.clip(end - start, 0.0, None)
+        return PROGRESS(backend).progress(self, coords)
 
     @staticmethod
     def build(scene: MetricScene) -> "ScoringContext":
@@ -187,6 +171,41 @@ class ScoringContext:
             shapely.LineString(scene.centerline[:, :2]),
             start[:2] + 1.461 * np.array([np.cos(start[2]), np.sin(start[2])]),
         )
+
+
+class _NumpyProgress:
+    @staticmethod
+    def progress(ctx: ScoringContext, coords: np.ndarray) -> np.ndarray:
+        """:meth:`ScoringContext.progress` by ``shapely.line_locate_point`` (the reference)."""
+        first = coords[:, 0, 4]
+        if np.all(first == first[0]):  # every proposal starts from the same simulated state
+            start = np.full(len(coords), shapely.line_locate_point(ctx.centerline, shapely.Point(first[0])))
+        else:
+            start = shapely.line_locate_point(ctx.centerline, shapely.points(first))
+        end = shapely.line_locate_point(ctx.centerline, shapely.points(coords[:, -1, 4]))
+        return np.clip(end - start, 0.0, None)
+
+
+class _CompiledProgress:
+    @staticmethod
+    def progress(ctx: ScoringContext, coords: np.ndarray) -> np.ndarray:
+        """:meth:`ScoringContext.progress` by the compiled projection (:func:`.kernels.locate_points`, shapely's
+        ``line_locate_point`` bit for bit)."""
+        from .kernels import locate_points
+
+        first = coords[:, 0, 4]
+        line = ctx.centerline_xy
+        end_x, end_y = np.ascontiguousarray(coords[:, -1, 4, 0]), np.ascontiguousarray(coords[:, -1, 4, 1])
+        end = locate_points(line, end_x, end_y)
+        if np.all(first == first[0]):
+            start = locate_points(line, first[:1, 0].copy(), first[:1, 1].copy())
+        else:
+            start = locate_points(line, np.ascontiguousarray(first[:, 0]), np.ascontiguousarray(first[:, 1]))
+        return np.clip(end - start, 0.0, None)
+
+
+#: raw progress along the centreline, numpy and compiled
+PROGRESS = Stage("progress", numpy=_NumpyProgress, numba=_CompiledProgress)
 
 
 def _check_scene(scene: MetricScene) -> None:

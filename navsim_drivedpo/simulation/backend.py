@@ -1,9 +1,15 @@
-"""Compute backend of the scorer's hot loops: ``"numpy"`` (the reference) or ``"numba"`` (fused compiled kernels).
+"""Compute backend of the scorer's hot loops, ``"numpy"`` (the reference) or ``"numba"`` (fused compiled kernels),
+chosen here and nowhere else.
 
 The numba kernels (``simulation/kernels.py``, ``scoring/kernels.py``) compute the same numbers as the numpy path
 operation by operation; they are used by default when numba is importable (the ``fast`` extra). The environment
 variable ``DRIVEDPO_BACKEND`` (``numpy`` or ``numba``) overrides the default; an explicit ``backend=`` argument
 overrides both. See docs/pdm_scorer.md ("Backends").
+
+Every stage whose work has both forms (stage A, the simulation, the map raster, the ego areas, the contact
+search, DDC, progress, comfort, v2's TLC / LK / HC / EC) declares them as one :class:`Stage`: a numpy namespace
+and a compiled namespace with the same functions. The name resolved once per scoring call
+(:func:`resolve_backend`) selects the namespace of every stage.
 """
 
 from __future__ import annotations
@@ -40,3 +46,22 @@ def resolve_backend(backend: Optional[str] = None) -> str:
             "(pip install 'navsim-drivedpo[fast]', or use backend 'numpy')"
         )
     return name
+
+
+class Stage:
+    """One stage of the scorer behind one interface: its numpy implementation and its compiled one, two
+    namespaces (classes of static functions, or modules) with the same function names and results.
+
+    ``stage(backend)`` is the namespace of the backend :func:`resolve_backend` picks; call sites call its
+    functions and never test the backend's name. A compiled namespace imports its numba kernels inside its
+    functions, so the numpy backend never imports numba."""
+
+    def __init__(self, name: str, numpy: object, numba: object):
+        self.name = name
+        self._impl = {"numpy": numpy, "numba": numba}
+
+    def __call__(self, backend: Optional[str] = None) -> object:
+        return self._impl[resolve_backend(backend)]
+
+    def __repr__(self) -> str:
+        return f"Stage({self.name!r})"

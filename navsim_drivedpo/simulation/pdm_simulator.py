@@ -10,7 +10,7 @@ from typing import Optional
 
 import numpy as np
 
-from .backend import resolve_backend
+from .backend import Stage
 from .kinematic_bicycle import propagate
 from .lqr_tracker import BatchLQRTracker, fit_profiles_compiled
 
@@ -39,16 +39,34 @@ def simulate_with_boxes(reference_poses: np.ndarray, start_state: np.ndarray, tr
     return simulate_boxes(poses, sin, cos, v_prof, k_prof, start)
 
 
+class _NumpySimulation:
+    """The simulation in numpy: the batch LQR tracker and the bicycle model, step by step (the reference)."""
+
+    @staticmethod
+    def simulate(reference_poses: np.ndarray, start_state: np.ndarray) -> np.ndarray:
+        P, T, _ = reference_poses.shape
+        tracker = BatchLQRTracker(reference_poses)
+        out = np.empty((P, T, STATE_SIZE))
+        out[:, 0] = start_state
+        for t in range(1, T):
+            accel, rate = tracker.command(t - 1, out[:, t - 1])
+            out[:, t] = propagate(out[:, t - 1], accel, rate)
+        return out
+
+
+class _CompiledSimulation:
+    """The simulation in one fused compiled loop over proposals and steps (:func:`simulate_with_boxes`)."""
+
+    @staticmethod
+    def simulate(reference_poses: np.ndarray, start_state: np.ndarray) -> np.ndarray:
+        return simulate_with_boxes(reference_poses, start_state)[0]
+
+
+#: the simulation, numpy and compiled (:class:`.backend.Stage`)
+SIMULATION = Stage("simulation", numpy=_NumpySimulation, numba=_CompiledSimulation)
+
+
 def simulate(reference_poses: np.ndarray, start_state: np.ndarray, backend: Optional[str] = None) -> np.ndarray:
     """(P, 41, 3) global reference poses, (11,) start state -> (P, 41, 11) simulated states. ``backend``: see
     :func:`.backend.resolve_backend` (numba: one fused compiled loop over proposals and steps)."""
-    if resolve_backend(backend) == "numba":
-        return simulate_with_boxes(reference_poses, start_state)[0]
-    P, T, _ = reference_poses.shape
-    tracker = BatchLQRTracker(reference_poses)
-    out = np.empty((P, T, STATE_SIZE))
-    out[:, 0] = start_state
-    for t in range(1, T):
-        accel, rate = tracker.command(t - 1, out[:, t - 1])
-        out[:, t] = propagate(out[:, t - 1], accel, rate)
-    return out
+    return SIMULATION(backend).simulate(reference_poses, start_state)

@@ -9,9 +9,12 @@ interpolated and wrapped with the principal value to [-pi, pi), and nuPlan's foo
 
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
 import numpy as np
 
 from ..common.vehicle import footprint_round_trip
+from .backend import Stage
 
 NUM_STATES = 41  # 4 s at 0.1 s plus the current state
 PROPOSAL_INTERVAL = 0.1
@@ -70,28 +73,27 @@ def ego_start_pose(rear_axle: np.ndarray) -> np.ndarray:
     return np.array([x, y, float(rear_axle[2])])
 
 
-def candidates_to_global_states(
-    candidates: np.ndarray,
-    interval_s: float,
-    ego_rear_axle: np.ndarray,
-    start_us: int,
-    backend: str = "numpy",
-    return_trig: bool = False,
-):
-    """(N, T, 3) ego-frame candidate poses at ``interval_s`` (first pose at t = interval_s) -> (N, 41, 3) global.
+class _NumpyGrid:
+    """Stage A in numpy: matrix products, footprint round trips, interpolation (the reference form)."""
 
-    The current ego state (time ``start_us``) is prepended as knot 0, as NAVSIM does. ``backend`` "numba": the
-    same steps in two compiled kernels (:func:`.kernels.relative_poses`, :func:`.kernels.knots_to_grid`);
-    ``return_trig`` (numba only): also return the sines and cosines (N, 41) of the headings, as (poses, sin, cos).
-    """
-    n, T, _ = candidates.shape
-    start = ego_start_pose(ego_rear_axle)
-    start_s = start_us * 1e-6
-    offsets = np.arange(0.0, T * interval_s, interval_s) + interval_s
-    # float32-style drift of arange can produce T+1 values; NAVSIM zips with the poses, so keep T
-    offsets = (offsets + start_s)[:T]
-    knot_us = np.concatenate([[start_us], [int(t * 1e6) for t in offsets]]).astype(np.int64)
-    if backend == "numba":
+    @staticmethod
+    def global_states(candidates: np.ndarray, start: np.ndarray, knot_us: np.ndarray, start_us: int):
+        """(N, T, 3) ego-frame poses, (3,) start pose, (T + 1,) knot times [us] -> ((N, 41, 3) global, None)."""
+        n = len(candidates)
+        absolute = relative_to_absolute(candidates.astype(np.float64), start)
+        kx, ky = footprint_round_trip(absolute[..., 0], absolute[..., 1], absolute[..., 2])
+        x = np.concatenate([np.full((n, 1), start[0]), kx], axis=1)
+        y = np.concatenate([np.full((n, 1), start[1]), ky], axis=1)
+        h = np.concatenate([np.full((n, 1), start[2]), absolute[..., 2]], axis=1)
+        return _interpolate_states(knot_us, x, y, h, start_us), None
+
+
+class _CompiledGrid:
+    """Stage A in two compiled kernels (:func:`.kernels.relative_poses`, :func:`.kernels.knots_to_grid`)."""
+
+    @staticmethod
+    def global_states(candidates: np.ndarray, start: np.ndarray, knot_us: np.ndarray, start_us: int):
+        """As :meth:`_NumpyGrid.global_states`, with the (sin, cos) (N, 41) of the headings."""
         from .kernels import knots_to_grid, relative_poses
 
         x0, y0, h0 = start
@@ -101,13 +103,44 @@ def candidates_to_global_states(
         qf = np.clip(_query_times_us(start_us), knot_us[0], knot_us[-1]).astype(np.float64)
         j = np.clip(np.searchsorted(kt, qf, side="left"), 1, len(kt) - 1)
         out, sin, cos = knots_to_grid(gx, gy, np.arctan2(m10, m00), start, kt, qf, j - 1, j)
-        return (out, sin, cos) if return_trig else out
-    absolute = relative_to_absolute(candidates.astype(np.float64), start)
-    kx, ky = footprint_round_trip(absolute[..., 0], absolute[..., 1], absolute[..., 2])
-    x = np.concatenate([np.full((n, 1), start[0]), kx], axis=1)
-    y = np.concatenate([np.full((n, 1), start[1]), ky], axis=1)
-    h = np.concatenate([np.full((n, 1), start[2]), absolute[..., 2]], axis=1)
-    return _interpolate_states(knot_us, x, y, h, start_us)
+        return out, (sin, cos)
+
+
+#: stage A, numpy and compiled (:class:`.backend.Stage`)
+STAGE_A = Stage("stage A", numpy=_NumpyGrid, numba=_CompiledGrid)
+
+
+def global_states_and_trig(
+    candidates: np.ndarray, interval_s: float, ego_rear_axle: np.ndarray, start_us: int, backend: Optional[str] = None
+) -> Tuple[np.ndarray, Optional[Tuple[np.ndarray, np.ndarray]]]:
+    """(N, T, 3) ego-frame candidate poses at ``interval_s`` (first pose at t = interval_s) -> ((N, 41, 3) global,
+    (sin, cos) (N, 41) of their headings where the backend's stage A computes them, else None).
+
+    The current ego state (time ``start_us``) is prepended as knot 0, as NAVSIM does."""
+    T = candidates.shape[1]
+    start = ego_start_pose(ego_rear_axle)
+    start_s = start_us * 1e-6
+    offsets = np.arange(0.0, T * interval_s, interval_s) + interval_s
+    # float32-style drift of arange can produce T+1 values; NAVSIM zips with the poses, so keep T
+    offsets = (offsets + start_s)[:T]
+    knot_us = np.concatenate([[start_us], [int(t * 1e6) for t in offsets]]).astype(np.int64)
+    return STAGE_A(backend).global_states(candidates, start, knot_us, start_us)
+
+
+def candidates_to_global_states(
+    candidates: np.ndarray,
+    interval_s: float,
+    ego_rear_axle: np.ndarray,
+    start_us: int,
+    backend: str = "numpy",
+    return_trig: bool = False,
+):
+    """(N, T, 3) ego-frame candidate poses at ``interval_s`` (first pose at t = interval_s) -> (N, 41, 3) global
+    (:func:`global_states_and_trig`). ``backend`` "numba": the same steps in two compiled kernels;
+    ``return_trig`` (numba only): also return the sines and cosines (N, 41) of the headings, as (poses, sin, cos).
+    """
+    poses, trig = global_states_and_trig(candidates, interval_s, ego_rear_axle, start_us, backend)
+    return (poses, *trig) if return_trig and trig is not None else poses
 
 
 def reference_to_global_states(reference: np.ndarray, start_us: int, interval_s: float = 0.1) -> np.ndarray:

@@ -1,5 +1,8 @@
 """Backend selection of the scorer's hot loops: argument > $DRIVEDPO_BACKEND > numba when installed > numpy."""
 
+import pathlib
+import re
+
 import numpy as np
 import pytest
 
@@ -72,3 +75,44 @@ def test_simulate_defaults_follow_the_environment(monkeypatch):
     monkeypatch.setenv(be.ENV_VAR, "numba")
     b = simulate(poses, start)
     assert np.abs(a - b).max() <= 1e-9 and a[:, -1, 0].min() > 10.0
+
+
+#: a test of the backend's name outside the selection module: ``backend == "numba"``, ``resolve_backend(b) != ...``
+_NAME_TEST = re.compile(r"""(backend\w*|resolve_backend\([^)]*\))\s*[!=]=\s*["'](numba|numpy)["']""")
+
+
+def _name_tests(root: pathlib.Path):
+    own = root / "simulation" / "backend.py"
+    return [
+        f"{p.relative_to(root)}:{i}: {line.strip()}"
+        for p in sorted(root.rglob("*.py"))
+        if p != own
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if _NAME_TEST.search(line)
+    ]
+
+
+def test_the_backend_is_chosen_in_the_selection_module_only():
+    """Call sites call a stage's namespace (:class:`Stage`); none tests the backend's name itself."""
+    root = pathlib.Path(be.__file__).resolve().parent.parent
+    bad = _name_tests(root)
+    assert not bad, "backend chosen outside simulation/backend.py (use a Stage):\n" + "\n".join(bad)
+
+
+def test_name_test_detector_finds_a_planted_site(tmp_path):
+    (tmp_path / "simulation").mkdir()
+    (tmp_path / "simulation" / "backend.py").write_text('if name == "numba":\n    pass\n')
+    (tmp_path / "m.py").write_text('def f(backend):\n    return 1 if backend == "numba" else 2\n')
+    (tmp_path / "n.py").write_text('x = resolve_backend(b) != "numpy"\n')
+    assert [s.split(":")[0] for s in _name_tests(tmp_path)] == ["m.py", "n.py"]
+
+
+def test_stage_selects_the_namespace_of_the_resolved_backend(monkeypatch):
+    stage = be.Stage("demo", numpy="numpy namespace", numba="numba namespace")
+    assert stage("numpy") == "numpy namespace"
+    monkeypatch.setenv(be.ENV_VAR, "numpy")
+    assert stage() == "numpy namespace"
+    with pytest.raises(ValueError, match="unknown scorer backend 'cuda'"):
+        stage("cuda")
+    if be.numba_available():
+        assert stage("numba") == "numba namespace"

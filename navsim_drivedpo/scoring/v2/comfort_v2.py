@@ -18,6 +18,7 @@ from functools import lru_cache
 import numpy as np
 
 from ...common.vehicle import REAR_AXLE_TO_CENTER
+from ...simulation.backend import Stage
 from ..comfort import (
     JERK,
     LAT_ACC,
@@ -147,10 +148,13 @@ def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = 
     """(P,) bool: all six checks of :func:`history_comfort_checks` pass. Each check is evaluated only on the
     rows that passed the previous ones (every check is row-wise, so the answer is the same); backend "numba"
     decides each check with the compiled band sums where they are certain (module docstring)."""
+    return COMFORT_V2(backend).history_comfortable(history, states)
+
+
+def _history_comfortable_numpy(history: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """:func:`history_comfortable` in numpy, check after check on the rows still passing."""
     P, T = states.shape[:2]
     H = len(history)
-    if backend == "numba" and P:
-        return _history_comfortable_compiled(history, states)
     heading, ax, ay, w, al = (
         np.concatenate([np.broadcast_to(history[:, c], (P, H)), states[..., c]], axis=1) for c in CHANNELS
     )
@@ -176,6 +180,8 @@ def history_comfortable(history: np.ndarray, states: np.ndarray, backend: str = 
 
 def _history_comfortable_compiled(history: np.ndarray, states: np.ndarray) -> np.ndarray:
     """:func:`history_comfortable` by kernels_v2.history_comfort_status, the uncertain rows by the numpy form."""
+    if not len(states):
+        return np.zeros(0, dtype=bool)
     from .kernels_v2 import history_comfort_status
 
     n = len(history) + states.shape[1]
@@ -195,7 +201,7 @@ def _history_comfortable_compiled(history: np.ndarray, states: np.ndarray) -> np
     ok = st == 1
     unsure = np.flatnonzero(st == 2)
     if len(unsure):
-        ok[unsure] = history_comfortable(history, states[unsure])
+        ok[unsure] = _history_comfortable_numpy(history, states[unsure])
     return ok
 
 
@@ -227,13 +233,17 @@ def two_frame_extended_comfort(
     n = cur.shape[1]
     t = np.arange(n) * INTERVAL_S
     dx = float(np.diff(t).mean())
-    p_acc, p_jerk, p_rate, p_yacc = _ec_features(prev, dx)
-    if backend == "numba" and len(cur):
-        return _ec_fused(current, previous, k, n, dx, (p_acc, p_jerk, p_rate, p_yacc))
+    return COMFORT_V2(backend).extended_comfort(current, previous, k, n, dx, _ec_features(prev, dx))
+
+
+def _ec_numpy(current: np.ndarray, previous: np.ndarray, k: int, n: int, dx: float, prev) -> np.ndarray:
+    """:func:`two_frame_extended_comfort` in numpy: the four criteria in turn, each on the rows that met the previous
+    ones (all row-wise: the same answer). ``prev``: the previous frame's four features (1, n)."""
+    p_acc, p_jerk, p_rate, p_yacc = prev
+    cur = current[:, :-k]
     mag = np.hypot(cur[..., 5], cur[..., 6])
     heading = np.ascontiguousarray(cur[..., 2])
     alive = np.arange(len(cur))
-    # the four criteria in turn, each on the rows that met the previous ones (all row-wise: same answer)
     alive = alive[_rms(np.round(savgol(mag, 8, 2), 8) - p_acc) <= EC_ACCELERATION]
     if len(alive):
         uh = phase_unwrap(heading[alive])
@@ -252,6 +262,8 @@ def two_frame_extended_comfort(
 def _ec_fused(current: np.ndarray, previous: np.ndarray, k: int, n: int, dx: float, prev) -> np.ndarray:
     """:func:`two_frame_extended_comfort` by kernels_v2.extended_comfort_status, the uncertain rows by the numpy
     form."""
+    if not len(current):
+        return np.zeros(0)
     from .kernels_v2 import extended_comfort_status
 
     p_acc, p_jerk, p_rate, p_yacc = (np.ascontiguousarray(f[0]) for f in prev)
@@ -272,5 +284,19 @@ def _ec_fused(current: np.ndarray, previous: np.ndarray, k: int, n: int, dx: flo
     ok = (st == 1).astype(np.float64)
     unsure = np.flatnonzero(st == 2)
     if len(unsure):
-        ok[unsure] = two_frame_extended_comfort(current[unsure], previous, k)
+        ok[unsure] = _ec_numpy(current[unsure], previous, k, n, dx, prev)
     return ok
+
+
+class _NumpyComfortV2:
+    history_comfortable = staticmethod(_history_comfortable_numpy)
+    extended_comfort = staticmethod(_ec_numpy)
+
+
+class _CompiledComfortV2:
+    history_comfortable = staticmethod(_history_comfortable_compiled)
+    extended_comfort = staticmethod(_ec_fused)
+
+
+#: v2.2's history comfort and two-frame extended comfort, numpy and compiled (the same answers)
+COMFORT_V2 = Stage("HC / EC", numpy=_NumpyComfortV2, numba=_CompiledComfortV2)

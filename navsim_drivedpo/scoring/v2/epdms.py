@@ -29,11 +29,12 @@ import shapely
 
 from ...common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER, footprint_round_trip
 from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
-from ...simulation.pdm_simulator import simulate, simulate_with_boxes
+from ...simulation.backend import Stage
 from ...simulation.trajectory_interpolation import interp_linear, candidates_to_global_states, principal_value
 from ..collisions import EGO_RADIUS, no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
-from ..ego_geometry import box_corners, ego_coords
+from ..ego_geometry import box_corners
+from ..motion import MOTION
 from ..pdm_scorer import driving_direction_compliance
 from ..metric_sets import V2 as _V2
 from ..scene_context import ScoringContext
@@ -201,15 +202,30 @@ def _in_intersection(ctx: ScoringContext, pts: np.ndarray, backend: str = "numpy
     """(..., 2) points strictly inside some INTERSECTION polygon (``PDMDrivableMap.is_in_layer``); backend
     "numba" with the scene's raster: its exact ``contains_xy`` bits."""
     flat = pts.reshape(-1, 2)
+    return MAP_V2(backend).in_intersection(ctx, flat).reshape(pts.shape[:-1])
+
+
+def _in_intersection_shapely(ctx: ScoringContext, flat: np.ndarray) -> np.ndarray:
     out = np.zeros(len(flat), dtype=bool)
-    if backend == "numba" and ctx.raster is not None and len(ctx.intersection_idx) and len(flat):
-        words = ctx.raster.membership(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]), "numba")
-        for i in ctx.intersection_idx:
-            out |= ((words[:, i // 64] >> np.uint64(i % 64)) & np.uint64(1)).astype(bool)
-        return out.reshape(pts.shape[:-1])
     for i in ctx.intersection_idx:
         out |= shapely.contains_xy(ctx.polygons[i], flat[:, 0], flat[:, 1])
-    return out.reshape(pts.shape[:-1])
+    return out
+
+
+def _in_intersection_compiled(ctx: ScoringContext, flat: np.ndarray) -> np.ndarray:
+    """:func:`_in_intersection_shapely` from the scene's raster when it has one (its exact ``contains_xy`` bits)."""
+    if ctx.raster is None or not len(ctx.intersection_idx) or not len(flat):
+        return _in_intersection_shapely(ctx, flat)
+    words = ctx.raster.membership(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]), "numba")
+    out = np.zeros(len(flat), dtype=bool)
+    for i in ctx.intersection_idx:
+        out |= _bit(words, i)
+    return out
+
+
+def _bit(words: np.ndarray, i: int) -> np.ndarray:
+    """(M,) bool: bit ``i`` of (M, W) uint64 membership bitmasks."""
+    return ((words[:, i // 64] >> np.uint64(i % 64)) & np.uint64(1)).astype(bool)
 
 
 TLC_BLOCK = 5  # steps tested together (proposals that already failed are dropped between blocks)
@@ -237,27 +253,85 @@ def _boxes_separated(quads: np.ndarray, axes: tuple, backend: str) -> np.ndarray
     by a separating axis (numba: the hull's edge normals and the box's; numpy: the hull's) with a gap above
     TLC_SEPARATION (far above the rounding of these dot products, so
     shapely's exact ``intersects`` says False for every such pair)."""
-    ox, oy, rel, normals, nmin, nmax, nl = axes
-    if backend == "numba":
-        from .kernels_v2 import boxes_separated
+    return MAP_V2(backend).boxes_separated(quads, axes)
 
-        return boxes_separated(
-            np.ascontiguousarray(quads),
-            ox,
-            oy,
-            np.ascontiguousarray(rel[:, 0]),
-            np.ascontiguousarray(rel[:, 1]),
-            np.ascontiguousarray(normals[:, 0]),
-            np.ascontiguousarray(normals[:, 1]),
-            nl,
-            nmin,
-            nmax,
-            TLC_SEPARATION,
-        )
-    # numpy: the hull's edge normals only (one matrix product; the quad's own axes cost more than they save)
+
+def _boxes_separated_numpy(quads: np.ndarray, axes: tuple) -> np.ndarray:
+    """:func:`_boxes_separated` by the hull's edge normals only (one matrix product; the quad's own axes cost more
+    than they save)."""
+    ox, oy, rel, normals, nmin, nmax, nl = axes
     pq = (quads - np.array([ox, oy])) @ normals.T  # (N, 4, K)
     m = TLC_SEPARATION * nl
     return ((pq.min(axis=1) > nmax + m) | (pq.max(axis=1) < nmin - m)).any(axis=1)
+
+
+def _boxes_separated_compiled(quads: np.ndarray, axes: tuple) -> np.ndarray:
+    """:func:`_boxes_separated` by the hull's edge normals and the box's (:func:`.kernels_v2.boxes_separated`)."""
+    from .kernels_v2 import boxes_separated
+
+    ox, oy, rel, normals, nmin, nmax, nl = axes
+    return boxes_separated(
+        np.ascontiguousarray(quads),
+        ox,
+        oy,
+        np.ascontiguousarray(rel[:, 0]),
+        np.ascontiguousarray(rel[:, 1]),
+        np.ascontiguousarray(normals[:, 0]),
+        np.ascontiguousarray(normals[:, 1]),
+        nl,
+        nmin,
+        nmax,
+        TLC_SEPARATION,
+    )
+
+
+def _tlc_near_numpy(coords: np.ndarray, alive: np.ndarray, st: np.ndarray, b: np.ndarray, r: float, axes):
+    """The (proposal, step) pairs of proposals ``alive`` at steps ``st`` whose box may touch the red polygon
+    (bounds ``b``, hull ``axes`` or None): a bounding-circle test against the polygon's box, the box's own bounds,
+    and no separating axis with a gap of TLC_SEPARATION. Returns (p, t, quads (K, 4, 2))."""
+    cen = coords[alive[:, None], st[None, :], 4]  # (A, S, 2), gathers only those steps
+    cx, cy = cen[..., 0], cen[..., 1]
+    near = (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r)
+    pi, ti = np.nonzero(near)
+    p, t = alive[pi], st[ti]
+    quads = coords[p, t, :4]
+    if len(p) == 0:
+        return p, t, quads
+    lo_, hi_ = quads.min(axis=1), quads.max(axis=1)  # the box's own bounds: disjoint ones cannot touch
+    keep = (lo_[:, 0] <= b[2]) & (hi_[:, 0] >= b[0]) & (lo_[:, 1] <= b[3]) & (hi_[:, 1] >= b[1])
+    if axes is not None and keep.any():
+        keep[keep] = ~_boxes_separated_numpy(quads[keep], axes)
+    if not keep.all():
+        p, t, quads = p[keep], t[keep], quads[keep]
+    return p, t, quads
+
+
+def _tlc_near_compiled(coords: np.ndarray, alive: np.ndarray, st: np.ndarray, b: np.ndarray, r: float, axes):
+    """:func:`_tlc_near_numpy`'s three filters compiled, one pass without temporaries
+    (:func:`.kernels_v2.tlc_pairs`; with the box's own axes as well); without a hull, the numpy filters (the
+    bounds alone)."""
+    if axes is None:
+        return _tlc_near_numpy(coords, alive, st, b, r, None)
+    from .kernels_v2 import tlc_pairs
+
+    hull_xy = (np.ascontiguousarray(axes[2][:, 0]), np.ascontiguousarray(axes[2][:, 1]))
+    hull_xy += (np.ascontiguousarray(axes[3][:, 0]), np.ascontiguousarray(axes[3][:, 1]))
+    p, t = tlc_pairs(coords, alive, st, b, r, *axes[:2], *hull_xy, axes[6], *axes[4:6], TLC_SEPARATION)
+    return p, t, coords[p, t, :4]
+
+
+def _corners_inside_shapely(ctx: ScoringContext, i: int, quads: np.ndarray) -> np.ndarray:
+    """(K,) bool: some corner of box ``quads[k]`` (4, 2) strictly inside map polygon ``i``."""
+    qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
+    return shapely.contains_xy(ctx.polygons[i], qx, qy).reshape(-1, 4).any(axis=1)
+
+
+def _corners_inside_compiled(ctx: ScoringContext, i: int, quads: np.ndarray) -> np.ndarray:
+    """:func:`_corners_inside_shapely` from the scene's raster when it has one (exact ``contains_xy`` bits)."""
+    if ctx.raster is None:
+        return _corners_inside_shapely(ctx, i, quads)
+    qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
+    return _bit(ctx.raster.membership(qx, qy, backend="numba"), i).reshape(-1, 4).any(axis=1)
 
 
 def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.ndarray:
@@ -267,52 +341,21 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.nda
     a separating axis between the box and the polygon's convex hull with a gap of TLC_SEPARATION (no hit),
     then a box corner strictly inside the polygon decides a hit; the remaining pairs go to shapely
     ``intersects``. Only whether some step hits matters, so the order of the tests does not."""
-    P = coords.shape[0]
-    tlc = np.ones(P)
+    ops = MAP_V2(backend)
+    tlc = np.ones(coords.shape[0])
     r = EGO_RADIUS + 1e-6
     for i, steps in v2ctx.red.items():
         poly = v2ctx.ctx.polygons[i]
         b = v2ctx.ctx.poly_bounds[i]
         axes = _hull_axes(poly) if TLC_SEPARATION > 0 else None
-        compiled = None
-        if backend == "numba" and axes is not None:
-            from .kernels_v2 import tlc_pairs as compiled
-
-            hull_xy = (np.ascontiguousarray(axes[2][:, 0]), np.ascontiguousarray(axes[2][:, 1]))
-            hull_xy += (np.ascontiguousarray(axes[3][:, 0]), np.ascontiguousarray(axes[3][:, 1]))
         for lo in range(0, len(steps), TLC_BLOCK):
-            st = steps[lo : lo + TLC_BLOCK]
             alive = np.flatnonzero(tlc > 0.0)
             if len(alive) == 0:
                 return tlc
-            if compiled is not None:  # the same three filters, compiled, one pass without temporaries
-                p, t = compiled(coords, alive, st, b, r, *axes[:2], *hull_xy, axes[6], *axes[4:6], TLC_SEPARATION)
-                if len(p) == 0:
-                    continue
-                quads = coords[p, t, :4]
-            else:
-                cen = coords[alive[:, None], st[None, :], 4]  # (A, S, 2), gathers only those steps
-                cx, cy = cen[..., 0], cen[..., 1]
-                near = (cx >= b[0] - r) & (cx <= b[2] + r) & (cy >= b[1] - r) & (cy <= b[3] + r)
-                pi, ti = np.nonzero(near)
-                if len(pi) == 0:
-                    continue
-                p, t = alive[pi], st[ti]
-                quads = coords[p, t, :4]
-                lo_, hi_ = quads.min(axis=1), quads.max(axis=1)  # the box's own bounds: disjoint ones cannot touch
-                keep = (lo_[:, 0] <= b[2]) & (hi_[:, 0] >= b[0]) & (lo_[:, 1] <= b[3]) & (hi_[:, 1] >= b[1])
-                if axes is not None and keep.any():
-                    keep[keep] = ~_boxes_separated(quads[keep], axes, backend)
-                if not keep.all():
-                    p, t, quads = p[keep], t[keep], quads[keep]
-                    if len(p) == 0:
-                        continue
-            qx, qy = quads[..., 0].ravel(), quads[..., 1].ravel()
-            if backend == "numba" and v2ctx.ctx.raster is not None:  # the scene's raster: exact contains_xy bits
-                words = v2ctx.ctx.raster.membership(qx, qy, backend="numba")[:, i // 64]
-                inside = ((words >> np.uint64(i % 64)) & np.uint64(1)).astype(bool).reshape(-1, 4).any(axis=1)
-            else:
-                inside = shapely.contains_xy(poly, qx, qy).reshape(-1, 4).any(axis=1)
+            p, t, quads = ops.tlc_near(coords, alive, steps[lo : lo + TLC_BLOCK], b, r, axes)
+            if len(p) == 0:
+                continue
+            inside = ops.corners_inside(v2ctx.ctx, i, quads)
             hit = inside.copy()
             rest = np.flatnonzero(~inside & ~np.isin(p, p[inside]))  # proposals without a certain hit yet
             if len(rest):
@@ -325,40 +368,47 @@ def _tlc(v2ctx: V2Context, coords: np.ndarray, backend: str = "numpy") -> np.nda
 def _lane_exceed(ctx: ScoringContext, centers: np.ndarray, backend: str) -> np.ndarray:
     """(P, T) distance of the box centre to the centreline > 0.5 m, decided as shapely's ``distance``."""
     P, T = centers.shape[:2]
-    pts = centers.reshape(-1, 2)
-    if backend != "numba":
-        return (shapely.distance(shapely.points(pts), ctx.centerline) > LK_DEVIATION).reshape(P, T)
-    from .kernels_v2 import lane_deviation_flags_grid, segment_grid
+    return MAP_V2(backend).lane_exceed(ctx, centers.reshape(-1, 2)).reshape(P, T)
+
+
+def _lane_exceed_shapely(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
+    return shapely.distance(shapely.points(pts), ctx.centerline) > LK_DEVIATION
+
+
+def _lk_segment_grid(ctx: ScoringContext):
+    """The centreline's vertices (x, y) and its segment grid (:func:`.kernels_v2.segment_grid`), built once per
+    context."""
+    from .kernels_v2 import segment_grid
 
     line = ctx.centerline_xy
     lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
-    grid = ctx.cached("lk_segment_grid", lambda: segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS))
+    return lx, ly, ctx.cached("lk_segment_grid", lambda: segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS))
+
+
+def _lane_exceed_compiled(ctx: ScoringContext, pts: np.ndarray) -> np.ndarray:
+    """:func:`_lane_exceed_shapely` by the compiled distance test, distances within LK_AMBIGUOUS of the limit by
+    shapely."""
+    from .kernels_v2 import lane_deviation_flags_grid
+
+    lx, ly, grid = _lk_segment_grid(ctx)
     x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     flags = lane_deviation_flags_grid(x, y, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid)
     exceed = flags == 1
     amb = np.flatnonzero(flags == 2)
     if len(amb):
-        exceed[amb] = shapely.distance(shapely.points(pts[amb]), ctx.centerline) > LK_DEVIATION
-    return exceed.reshape(P, T)
+        exceed[amb] = _lane_exceed_shapely(ctx, pts[amb])
+    return exceed
 
 
 def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray, backend: str = "numpy") -> np.ndarray:
-    if backend == "numba" and len(centers):  # compiled, row by row, stopping once a row is decided
-        from .kernels_v2 import lane_keeping_status, segment_grid
+    """(P,) LK {0, 1}: 0 where the box centre ``centers`` (P, T, 2) is more than LK_DEVIATION from the centreline
+    for LK_STEPS consecutive steps outside intersections (``in_inter`` (P, T))."""
+    return MAP_V2(backend).lane_keeping(ctx, centers, in_inter)
 
-        line = ctx.centerline_xy
-        lx, ly = np.ascontiguousarray(line[:, 0]), np.ascontiguousarray(line[:, 1])
-        grid = ctx.cached("lk_segment_grid", lambda: segment_grid(lx, ly, LK_DEVIATION + LK_AMBIGUOUS))
-        st = lane_keeping_status(
-            centers, np.ascontiguousarray(in_inter), LK_STEPS, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid
-        )
-        lk = (st != 0).astype(np.float64)
-        unsure = np.flatnonzero(st == 2)
-        if len(unsure):
-            lk[unsure] = _lane_keeping(ctx, centers[unsure], in_inter[unsure], "numpy")
-        return lk
+
+def _lane_keeping_numpy(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
     P, T = centers.shape[:2]
-    exceed = _lane_exceed(ctx, centers, backend)
+    exceed = _lane_exceed_shapely(ctx, centers.reshape(-1, 2)).reshape(P, T)
     count = np.zeros(P, dtype=np.int64)
     fail = np.zeros(P, dtype=bool)
     for t in range(T):
@@ -366,6 +416,49 @@ def _lane_keeping(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray
         count = np.where(active, np.where(exceed[:, t], count + 1, 0), count)
         fail |= count >= LK_STEPS
     return np.where(fail, 0.0, 1.0)
+
+
+def _lane_keeping_compiled(ctx: ScoringContext, centers: np.ndarray, in_inter: np.ndarray) -> np.ndarray:
+    """:func:`_lane_keeping_numpy` compiled, row by row, stopping once a row is decided; undecided rows by numpy."""
+    if not len(centers):
+        return _lane_keeping_numpy(ctx, centers, in_inter)
+    from .kernels_v2 import lane_keeping_status
+
+    lx, ly, grid = _lk_segment_grid(ctx)
+    st = lane_keeping_status(
+        centers, np.ascontiguousarray(in_inter), LK_STEPS, lx, ly, LK_DEVIATION, LK_AMBIGUOUS, *grid
+    )
+    lk = (st != 0).astype(np.float64)
+    unsure = np.flatnonzero(st == 2)
+    if len(unsure):
+        lk[unsure] = _lane_keeping_numpy(ctx, centers[unsure], in_inter[unsure])
+    return lk
+
+
+class _NumpyMapV2:
+    """v2's map metrics in numpy and shapely (the reference)."""
+
+    in_intersection = staticmethod(_in_intersection_shapely)
+    boxes_separated = staticmethod(_boxes_separated_numpy)
+    tlc_near = staticmethod(_tlc_near_numpy)
+    corners_inside = staticmethod(_corners_inside_shapely)
+    lane_exceed = staticmethod(_lane_exceed_shapely)
+    lane_keeping = staticmethod(_lane_keeping_numpy)
+
+
+class _CompiledMapV2:
+    """The same metrics by the compiled kernels (:mod:`.kernels_v2`) and the scene's raster, the same answers."""
+
+    in_intersection = staticmethod(_in_intersection_compiled)
+    boxes_separated = staticmethod(_boxes_separated_compiled)
+    tlc_near = staticmethod(_tlc_near_compiled)
+    corners_inside = staticmethod(_corners_inside_compiled)
+    lane_exceed = staticmethod(_lane_exceed_compiled)
+    lane_keeping = staticmethod(_lane_keeping_compiled)
+
+
+#: v2's intersection test, TLC filters and lane keeping, numpy and compiled
+MAP_V2 = Stage("v2 map metrics", numpy=_NumpyMapV2, numba=_CompiledMapV2)
 
 
 def _history_comfort(history: Optional[np.ndarray], states: np.ndarray, backend: str = "numpy") -> np.ndarray:
@@ -379,12 +472,7 @@ def proposal_metrics_v2(
 ) -> Dict[str, np.ndarray]:
     """Simulate (P, 41, 3) global reference poses and compute the per-proposal v2.2 metrics (all but EP)."""
     ctx = v2ctx.ctx
-    if backend == "numba":  # the compiled simulation fused with the ego boxes, as the v1.1 scorer uses it
-        states, coords, cos, sin = simulate_with_boxes(global_poses, ctx.start_state)
-    else:
-        states = simulate(global_poses, ctx.start_state, backend)
-        coords = ego_coords(states)
-        cos, sin = np.cos(states[..., 2]), np.sin(states[..., 2])
+    states, coords, (cos, sin) = MOTION(backend).simulate_boxes(global_poses, ctx.start_state)
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
     nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
