@@ -13,6 +13,7 @@ import os
 import sys
 from typing import List, Optional
 
+from ..common.threads import prefer_passive_waits
 from . import exit_codes
 
 #: the command modules (``navsim_drivedpo.cli.<name>``), in ``drivedpo --help`` order;
@@ -50,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # idle OpenMP threads sleep instead of spinning (common/threads.py: spinning pools stall on a shared machine);
+    # set before any command imports torch; a user's own OMP_WAIT_POLICY is kept
+    prefer_passive_waits()
     if argv[:1] == ["bench"]:  # benchmarks run on one core: set before numpy / BLAS load
         for v in _ONE_CORE:
             os.environ[v] = "1"

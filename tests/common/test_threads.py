@@ -44,3 +44,37 @@ def test_use_cores_explicit_and_bad(monkeypatch):
             torch.set_num_threads(before)
     with pytest.raises(ValueError, match="threads: must be >= 1"):
         use_cores(0)
+
+
+def _child(code: str, env_extra=None, drop=("OMP_WAIT_POLICY",)):
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    env.update(env_extra or {})
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+
+
+def test_prefer_passive_waits_sets_the_policy_before_torch_loads():
+    code = (
+        "import os; from navsim_drivedpo.common.threads import prefer_passive_waits; "
+        "print(prefer_passive_waits(), os.environ.get('OMP_WAIT_POLICY'))"
+    )
+    assert _child(code).split() == ["True", "PASSIVE"]
+    # a user's own choice is kept
+    assert _child(code, {"OMP_WAIT_POLICY": "ACTIVE"}).split() == ["False", "ACTIVE"]
+
+
+def test_prefer_passive_waits_is_a_no_op_once_torch_is_loaded():
+    pytest.importorskip("torch")
+    code = (
+        "import os, torch; from navsim_drivedpo.common.threads import prefer_passive_waits; "
+        "print(prefer_passive_waits(), os.environ.get('OMP_WAIT_POLICY', '-'))"
+    )
+    assert _child(code).split() == ["False", "-"]
+
+
+def test_the_command_line_sets_passive_waits_for_its_commands():
+    code = (
+        "import os; from navsim_drivedpo.cli.main import main; "
+        "rc = main(['scenes', 'show', '/nonexistent-scenes-dir']); print(rc, os.environ.get('OMP_WAIT_POLICY'))"
+    )
+    out = _child(code).split()
+    assert out[-1] == "PASSIVE" and out[-2] != "0"
