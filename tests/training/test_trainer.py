@@ -159,7 +159,7 @@ def test_new_fields_are_validated(tmp_path):
 
 
 def test_dataset_keeps_images_uint8_until_batching():
-    from navsim_drivedpo.training.trainer import SceneDataset, _collate
+    from navsim_drivedpo.training.dataset import SceneDataset, collate
 
     class Cam:
         def compute_features(self, ai):
@@ -170,7 +170,7 @@ def test_dataset_keeps_images_uint8_until_batching():
             return {"trajectory": torch.zeros(8, 3)}
 
     ds = SceneDataset.__new__(SceneDataset)  # the builders without scene files
-    from navsim_drivedpo.training import trainer as tr
+    from navsim_drivedpo.training import dataset as tr
 
     ds.items = [
         ({k: tr._compact(k, v) for k, v in Cam().compute_features(None).items()}, Targ().compute_targets(None))
@@ -179,7 +179,7 @@ def test_dataset_keeps_images_uint8_until_batching():
     assert (
         ds.items[0][0]["camera_feature"].dtype == torch.uint8 and ds.items[0][0]["lidar_feature"].dtype == torch.float32
     )
-    feats, _ = _collate(ds, np.array([0, 1]))
+    feats, _ = collate(ds, np.array([0, 1]))
     assert feats["camera_feature"].dtype == torch.float32 and feats["camera_feature"].shape == (2, 3, 2, 4)
     assert torch.allclose(feats["camera_feature"], torch.full((2, 3, 2, 4), 0.5), atol=0.5 / 255)
     assert ds[0][0]["camera_feature"].dtype == torch.float32
