@@ -207,7 +207,7 @@ step 9_evaluate_suite_cv_navref "drivedpo evaluate --agent constant_velocity --s
 step 9_compare_suite_cv_navref "python $HERE/compare_two_stage_v2.py --navsim $(newest "$NAVSIM_EXP_ROOT/cv_suite_two_stage/*/*.csv") \
     --ours \$NAVSIM_EXP_ROOT/drivedpo_evaluate_suite_cv_navref/pdm_scores.csv --token-map \$E2E_ROOT/data_suite/token_map.json \
     --tol 1e-9"
-# the DriveDPO agent on the suite (about 3.5 min more on the shared 2-core machine): SUITE_AGENT=1
+# the DriveDPO agent on the suite (a few minutes more): SUITE_AGENT=1
 if [ "${SUITE_AGENT:-0}" = 1 ]; then
 step 9_pdm_score_suite_drivedpo "$SUITE_ENV"' python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_pdm_score.py agent=drivedpo_agent \
     experiment_name=drivedpo_eval_suite_two_stage train_test_split=e2e_suite_two_stage \
