@@ -165,7 +165,9 @@ class _YamlBuilder:
             return _MERGE
         try:
             return self.scalar_constructors[tag](self.constructor, yaml.ScalarNode(tag, e.value, style=e.style))
-        except (yaml.YAMLError, ValueError, TypeError, OverflowError) as x:
+        # (a bad value of an explicit tag: PyYAML's constructors raise KeyError for !!bool maybe, AttributeError
+        # for !!timestamp x, IndexError for an empty !!int)
+        except (yaml.YAMLError, ValueError, TypeError, OverflowError, KeyError, AttributeError, IndexError) as x:
             raise self.error(
                 self.child_path(), f"line {e.start_mark.line + 1}: bad {tag[len(_TAG) :]} {e.value!r} ({x})"
             ) from None
