@@ -9,7 +9,7 @@ connector gets its baseline (``LocalWorld.lane_baselines``: midline in driving d
 
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -252,6 +252,55 @@ def intersection(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Opt
     T10, lanes = grid.t, {}
     w = float(rng.uniform(3.3, 3.7))
     xi = EGO_FRONT + float(rng.uniform(10.0, 28.0))  # intersection entry (x) ahead of ego
+    x0, x1, y0 = xi, xi + 2 * w, -w / 2
+    objs, roads = _crossroads(w, xi, lanes)
+    turn = str(rng.choice(["straight", "straight", "left", "right"]))
+    connectors = _intersection_connectors(objs, lanes, w, xi)
+    exit_rb = {"straight": roads["rb_e"][0], "left": roads["rb_n"][0], "right": roads["rb_so"][0]}[turn]
+    # route path: west approach -> connector -> exit (concatenated polyline)
+    cp = connectors[turn]
+    after = {
+        "straight": roads["east"],
+        "left": roads["north"],
+        "right": RefPath.from_segments((xi + 0.5 * w, y0), -np.pi / 2, [(100.0, 0.0)]),
+    }[turn]
+    west = roads["west"]
+    xy = np.concatenate([west.xy, cp.xy[1:], after.xy[1:]])
+    hd = np.concatenate([west.heading, cp.heading[1:], after.heading[1:]])
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    route = RefPath(xy, hd, np.concatenate([[0.0], np.cumsum(seg)]) - 80.0)
+    ego_red = bool(rng.random() < 0.5)
+    v0 = float(rng.uniform(6.0, 11.0))
+    n = len(T10)
+    actors = _crossing_traffic(rng, ego_red, w, xi, T10)
+    stop = np.full(n, np.inf)
+    if ego_red:
+        stop[:] = x0 - 1.0  # stop line just before the intersection (route arc length = x on the approach)
+    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0, grid=grid)
+    red = [
+        [("lc_ego_straight" if ego_red else "lc_cross")] + (["lc_ego_left", "lc_ego_right"] if ego_red else [])
+        for _ in T10
+    ]
+    world = LocalWorld(
+        "intersection",
+        objs,
+        roads["rb_w"] + [f"rbc_ego_{turn}", exit_rb],
+        route,
+        route.pose(s_ego),
+        actors,
+        red_lane_connectors=red,
+        all_lane_connectors=["lc_ego_straight", "lc_ego_left", "lc_ego_right", "lc_cross"],
+        promises={"ego_red": ego_red, "turn": turn, "intersection_x": (x0, x1)},
+        lane_baselines=lanes,
+        grid=grid,
+    )
+    return world if human_is_safe(world) else None
+
+
+def _crossroads(w: float, xi: float, lanes: Dict[str, np.ndarray]) -> Tuple[List[RawMapObject], Dict[str, Any]]:
+    """The intersection square (entry at x = ``xi``, lane width ``w`` [m]) and its four one-lane roads (west
+    approach, east exit, south -> north crossing road); returns (map objects, the roads' paths and roadblock
+    ids). Lane baselines go into ``lanes``."""
     x0, x1, y0, y1 = xi, xi + 2 * w, -w / 2, 1.5 * w
     objs: List[RawMapObject] = [
         RawMapObject("inter", "INTERSECTION", np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
@@ -260,15 +309,21 @@ def intersection(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Opt
     east = RefPath.from_segments((x1, 0.0), 0.0, [(120.0, 0.0)], s0=0.0)
     south = RefPath.from_segments((xi + 1.5 * w, y0 - 100.0), np.pi / 2, [(100.0, 0.0)], s0=0.0)  # northbound in
     north = RefPath.from_segments((xi + 1.5 * w, y1), np.pi / 2, [(100.0, 0.0)], s0=0.0)  # northbound out
-    o, rb_w, rb_wo = build_road("west", west, [0.0], [w], w, -80.0, x0, split=45.0, baselines=lanes)
+    o, rb_w, _ = build_road("west", west, [0.0], [w], w, -80.0, x0, split=45.0, baselines=lanes)
     objs += o
-    o, rb_e, rb_eo = build_road("east", east, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
+    o, rb_e, _ = build_road("east", east, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
-    o, rb_s, rb_so = build_road("south", south, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
+    o, _, rb_so = build_road("south", south, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
-    o, rb_n, rb_no = build_road("north", north, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
+    o, rb_n, _ = build_road("north", north, [0.0], [w], w, 0.0, 100.0, baselines=lanes)
     objs += o
-    turn = str(rng.choice(["straight", "straight", "left", "right"]))
+    return objs, {"west": west, "east": east, "north": north, "rb_w": rb_w, "rb_e": rb_e, "rb_n": rb_n, "rb_so": rb_so}
+
+
+def _intersection_connectors(objs: List[RawMapObject], lanes: Dict[str, np.ndarray], w: float, xi: float) -> Dict:
+    """Append the ego's straight / left / right connectors and the crossing road's connector (roadblock
+    connector + lane connector each, baselines into ``lanes``); returns the ego's connector paths by turn."""
+    x0, x1, y0, y1 = xi, xi + 2 * w, -w / 2, 1.5 * w
     p_in = np.array([x0, 0.0, 0.0])
     targets = {
         "straight": np.array([x1, 0.0, 0.0]),
@@ -287,23 +342,15 @@ def intersection(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Opt
     objs.append(RawMapObject("rbc_cross", "ROADBLOCK_CONNECTOR", cross.band(0, cross.s[-1], -w / 2, w / 2)))
     objs.append(RawMapObject("lc_cross", "LANE_CONNECTOR", cross.band(0, cross.s[-1], -w / 2, w / 2), "rbc_cross"))
     lanes["lc_cross"] = lane_baseline(cross, 0.0, float(cross.s[-1]))
-    exit_rb = {"straight": rb_e[0], "left": rb_n[0], "right": rb_so[0]}[turn]
-    # route path: west approach -> connector -> exit (concatenated polyline)
-    cp = connectors[turn]
-    after = {
-        "straight": east,
-        "left": north,
-        "right": RefPath.from_segments((xi + 0.5 * w, y0), -np.pi / 2, [(100.0, 0.0)]),
-    }[turn]
-    xy = np.concatenate([west.xy, cp.xy[1:], after.xy[1:]])
-    hd = np.concatenate([west.heading, cp.heading[1:], after.heading[1:]])
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    route = RefPath(xy, hd, np.concatenate([[0.0], np.cumsum(seg)]) - 80.0)
-    ego_red = bool(rng.random() < 0.5)
-    v0 = float(rng.uniform(6.0, 11.0))
+    return connectors
+
+
+def _crossing_traffic(rng: np.random.Generator, ego_red: bool, w: float, xi: float, T10: np.ndarray) -> List[Actor]:
+    """1-2 vehicles northbound on the crossing road: passing while the ego's light is red, waiting at their stop
+    line while it is green (the generator's next draws)."""
     n = len(T10)
+    y0 = -w / 2
     actors: List[Actor] = []
-    # crossing traffic (northbound along the south->north road): passes when ego is red, waits when ego is green
     s_cross_line = 100.0 - 2.0  # south road arc length of its stop line
     vc = float(rng.uniform(7.0, 11.0))
     for i in range(int(rng.integers(1, 3))):
@@ -313,28 +360,7 @@ def intersection(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Opt
             s_c = np.minimum(s_cross_line - 10.0 * i - 3.0 - float(rng.uniform(0, 3)), 60.0 + 8.0 * i + vc * T10)
         poses = np.stack([np.full(n, xi + 1.5 * w), (y0 - 100.0) + s_c, np.full(n, np.pi / 2)], 1)
         actors.append(Actor(f"cross{i}", "VEHICLE", CAR(rng), poses, np.ones(n, bool)))
-    stop = np.full(n, np.inf)
-    if ego_red:
-        stop[:] = x0 - 1.0  # stop line just before the intersection (route arc length = x on the approach)
-    s_ego = idm_follow(v0, v0, [], stop_s=stop, a_min=-6.0, b=3.0, grid=grid)
-    red = [
-        [("lc_ego_straight" if ego_red else "lc_cross")] + (["lc_ego_left", "lc_ego_right"] if ego_red else [])
-        for _ in T10
-    ]
-    world = LocalWorld(
-        "intersection",
-        objs,
-        rb_w + [f"rbc_ego_{turn}", exit_rb],
-        route,
-        route.pose(s_ego),
-        actors,
-        red_lane_connectors=red,
-        all_lane_connectors=["lc_ego_straight", "lc_ego_left", "lc_ego_right", "lc_cross"],
-        promises={"ego_red": ego_red, "turn": turn, "intersection_x": (x0, x1)},
-        lane_baselines=lanes,
-        grid=grid,
-    )
-    return world if human_is_safe(world) else None
+    return actors
 
 
 def pedestrian_crossing(rng: np.random.Generator, grid: TimeGrid = DEFAULT_GRID) -> Optional[LocalWorld]:
