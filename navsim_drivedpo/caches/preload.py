@@ -1,29 +1,33 @@
-"""Importing this module loads the scorer and its compiled kernels (a warm-up scoring of a small synthetic
-scene), once, in the importing process.
+"""The warm-up of a scoring process: :func:`warm_up` scores a small synthetic scene, which loads the scorer's
+compiled kernels (~20, from numba's disk cache) before the process's first real scene.
 
-It lives in ``caches`` (layer 7) because the warm-up scene comes from ``synthetic`` (layer 6), which ``scoring``
-(layer 4) may not import. ``cache build --workers N`` names it in the forkserver's preload list
-(:func:`.runners.run_pool`): the server imports it once, and every worker is forked from the server with numpy,
-shapely, numba and the kernels already in memory, instead of each worker importing them and loading ~20 kernels
-from numba's disk cache on its first scene (~0.7 s of CPU per worker, measured). Without numba the warm-up runs
-the numpy path (imports only). Nothing else imports it.
+Importing this module imports the scorer and what the warm-up needs (numpy, shapely, the synthetic generator) and
+does nothing else. The pool initializer (:func:`.workers.init_worker`) calls :func:`warm_up_once` in each worker
+that runs our scorer. With the forkserver start method, the server has done it already: it preloads
+:mod:`.forkserver_preload`, which makes the same call once, so every worker is forked with the kernels in memory
+and its own call returns at once (measured: it saves each worker ~1.2 s of CPU, docs/cache_format.md). Without
+numba the warm-up runs the numpy path. It lives in ``caches`` because the warm-up scene comes from ``synthetic``,
+which ``scoring`` may not import.
 """
 
 from __future__ import annotations
 
+import time
+from typing import Optional
+
 import numpy as np
 
+from ..scoring.pdm_scorer import score_candidates
 from ..simulation.backend import resolve_backend
+from ..synthetic import generator
+
+_done = False
+_seconds: Optional[float] = None
 
 
 def warm_up() -> float:
     """Score 128 straight-ahead candidates on a tiny synthetic scene (every kernel of the 8192-anchor path: the
     raster path needs >= 20,000 box points); returns the seconds it took."""
-    import time
-
-    from ..synthetic import generator
-    from ..scoring.pdm_scorer import score_candidates
-
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     world = None
@@ -37,7 +41,15 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
-try:
-    SECONDS = warm_up()
-except Exception:  # a preload must never break the pool: the workers then load the kernels themselves
-    SECONDS = None
+def warm_up_once() -> Optional[float]:
+    """:func:`warm_up`, once per process (a process forked from a warmed one inherits it: nothing to do); the
+    seconds the warm-up took, None when it failed: a warm-up never breaks a pool, the first scene then loads the
+    kernels."""
+    global _done, _seconds
+    if not _done:
+        _done = True
+        try:
+            _seconds = warm_up()
+        except Exception:
+            _seconds = None
+    return _seconds

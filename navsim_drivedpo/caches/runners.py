@@ -9,7 +9,7 @@ from contextlib import contextmanager
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from .format import CacheError
-from .workers import SceneResult, WorkerContext, init_worker, ray_task, worker_task
+from .workers import SceneResult, WorkerContext, init_worker, is_our_scorer, ray_task, worker_task
 
 
 def run_serial(ctx: WorkerContext, tasks: Sequence[Tuple[str, Any]]) -> Iterator[SceneResult]:
@@ -26,13 +26,9 @@ def _default_start_method() -> str:
 
 #: thread-count variables of the BLAS / OpenMP runtimes, set to 1 for the pool's workers (unless already set)
 WORKER_BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-#: forkserver preload for our scorer: the server imports it once (scorer, numba kernels loaded by a warm-up)
-#: and every worker is forked with them in memory (see :mod:`.preload`)
-SCORER_PRELOAD = "navsim_drivedpo.caches.preload"
-
-
-def _preloads_scorer(scorer_spec: Any) -> bool:
-    return scorer_spec is None or (isinstance(scorer_spec, str) and scorer_spec.startswith("navsim_drivedpo.scoring"))
+#: forkserver preload for our scorer: the server imports it once, which warms the server up
+#: (:mod:`.forkserver_preload`), and every worker is forked with the scorer and its kernels in memory
+SCORER_PRELOAD = "navsim_drivedpo.caches.forkserver_preload"
 
 
 def run_pool(
@@ -46,12 +42,12 @@ def run_pool(
     (token, locator) pair, the anchors travel once per worker in the initializer). ``cpu``: filled with each
     worker's CPU seconds (pid -> seconds, start-up included). With the forkserver start method and our
     scorer, the server preloads :data:`SCORER_PRELOAD` so that no worker pays the imports and the kernel
-    loading itself."""
+    loading itself (each worker's initializer finds the warm-up done, :func:`.workers.init_worker`)."""
     import multiprocessing as mp
 
     method = start_method or _default_start_method()
     ctx = mp.get_context(method)
-    if method == "forkserver" and _preloads_scorer(init_args[1]):
+    if method == "forkserver" and is_our_scorer(init_args[1]):
         # takes effect when this process starts its forkserver (the first pool); '__main__' is the default
         ctx.set_forkserver_preload(["__main__", SCORER_PRELOAD])
     cpu = {} if cpu is None else cpu

@@ -40,13 +40,25 @@ class WorkerContext:
 _WORKER_CTX: Optional[WorkerContext] = None
 
 
+def is_our_scorer(scorer_spec: Any) -> bool:
+    """Whether the spec names our scorer (None = the default, or a ``navsim_drivedpo.scoring`` name): the one the
+    pool preloads and warms up."""
+    return scorer_spec is None or (isinstance(scorer_spec, str) and scorer_spec.startswith("navsim_drivedpo.scoring"))
+
+
 def init_worker(source_spec, scorer_spec, poses, interval_s, owner_pid=None) -> None:
-    """The pool initializer: this worker's :class:`WorkerContext` (the anchors travel once per worker, here)."""
+    """The pool initializer: this worker's :class:`WorkerContext` (the anchors travel once per worker, here), and
+    with our scorer the warm-up (:func:`.preload.warm_up_once`: its compiled kernels loaded before the first
+    scene)."""
     global _WORKER_CTX
     from ..common.processes import die_with_parent
 
     die_with_parent(owner_pid)  # a killed build (kill -9 of the building process alone) leaves no workers behind
     _WORKER_CTX = WorkerContext(source_spec, scorer_spec, poses, interval_s)
+    if is_our_scorer(scorer_spec):
+        from .preload import warm_up_once
+
+        warm_up_once()  # done already in a worker forked from the warmed forkserver (.forkserver_preload)
 
 
 def worker_task(token: str, locator: Any) -> Tuple[SceneResult, Tuple[int, float]]:
