@@ -5,8 +5,9 @@
 
 ``score_fn``: the scorer object the build scores with (``scoring.scorer.Scorer``; None: the builder's default,
 our v1.1 ``PDM_SCORER``; the build reads its ``version`` and ``metric_set``), or what
-``caches.builder.resolve_scorer`` accepts: pass ``"navsim_drivedpo.caches.testing:fake_score_candidates"`` to
-measure the cache machinery alone (scene loading, packing, writing) with the FAKE scorer.
+``caches.scorers.resolve_scorer`` accepts: pass the tests' ``"fault_injection:fake_score_candidates"``
+(``tests/fault_injection.py``, with ``tests/`` on ``PYTHONPATH``) to measure the cache machinery alone (scene
+loading, packing, writing) with the FAKE scorer.
 """
 
 from __future__ import annotations
