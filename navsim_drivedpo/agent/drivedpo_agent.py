@@ -185,46 +185,14 @@ class DriveDPOAgent(AbstractAgent):
         for name, module in self.objective.modules().items():  # the checkpoint names: reference_policy, score_heads
             self.add_module(name, module)
 
-    # ----------------------------------------------------------------------- settings, read-only
+    # ------------------------------------------------------------------ settings (read-only views)
+    # Every setting is read from ``self.settings`` (:class:`~.settings.AgentSettings`; NAVSIM needs only the
+    # constructor arguments). These three remain because code outside the agent reads them off any trained
+    # agent: the loss name (checkpoints, the Hydra tests), the distillation and Safety DPO configs (the pair
+    # diagnostics and the ablation's pair statistics).
     @property
     def loss_name(self) -> str:
         return self.settings.objective.loss
-
-    @property
-    def lr(self) -> float:
-        return self.settings.optimizer.lr
-
-    @property
-    def weight_decay(self) -> float:
-        return self.settings.optimizer.weight_decay
-
-    @property
-    def checkpoint_path(self) -> Optional[str]:
-        return self.settings.checkpoints.path
-
-    @property
-    def pdms_cache_path(self) -> Optional[str]:
-        return self.settings.objective.scores.pdms_cache_path
-
-    @property
-    def score_source(self) -> Any:
-        return self.settings.objective.scores.source
-
-    @property
-    def use_checkpoint_vocabulary(self) -> bool:
-        return self.settings.vocabulary.adopt_from_checkpoint
-
-    @property
-    def missing_camera(self) -> str:
-        return self.settings.inputs.missing_camera
-
-    @property
-    def imitation_poses(self) -> str:
-        return self.settings.objective.imitation_poses
-
-    @property
-    def dpo_seed(self) -> Optional[int]:
-        return self.settings.objective.dpo_seed
 
     @property
     def distillation_config(self):
@@ -233,22 +201,6 @@ class DriveDPOAgent(AbstractAgent):
     @property
     def safety_dpo_config(self):
         return self.settings.objective.safety_dpo
-
-    @property
-    def score_learning_config(self):
-        return self.settings.objective.score_learning
-
-    # the pre-objective private helpers, still read by training's held-out DPO diagnostics; new code uses
-    # agent.objective.anchors_on(device) / .human(targets, device) / .score_targets(targets, device)
-    @property
-    def _loss_anchors(self) -> Tensor:
-        return self.objective.anchors_on(self.device)
-
-    def _human(self, targets: Dict[str, Tensor]) -> Tensor:
-        return self.objective.human(targets, targets["trajectory"].device)
-
-    def _scores(self, targets: Dict[str, Tensor]) -> Dict[str, Tensor]:
-        return self.objective.score_targets(targets, targets["trajectory"].device)
 
     @property
     def last_loss_terms(self) -> Dict[str, float]:
@@ -318,14 +270,15 @@ class DriveDPOAgent(AbstractAgent):
 
     def initialize(self) -> None:
         """Load ``checkpoint_path`` (our format, or NAVSIM / Lightning with ``agent.``-prefixed keys)."""
-        if self.checkpoint_path is None:
+        path = self.settings.checkpoints.path
+        if path is None:
             logger.info(
                 "DriveDPOAgent.initialize: checkpoint_path is None, no weights loaded (the policy keeps its initial "
                 "weights)"
             )
             return
-        self.load_checkpoint(self.checkpoint_path)
-        logger.info("DriveDPOAgent.initialize: loaded %s", self.checkpoint_path)
+        self.load_checkpoint(path)
+        logger.info("DriveDPOAgent.initialize: loaded %s", path)
 
     def get_sensor_config(self):
         """Current frame (index 3) only: LiDAR, plus cam_l0 / cam_f0 / cam_r0 when the model uses the camera."""
@@ -387,7 +340,8 @@ class DriveDPOAgent(AbstractAgent):
         return [p for p in self.parameters() if p.requires_grad and id(p) not in frozen]
 
     def get_optimizers(self):
-        return torch.optim.AdamW(self.trainable_parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        opt = self.settings.optimizer
+        return torch.optim.AdamW(self.trainable_parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
 
     def get_training_callbacks(self) -> List[Any]:
         """The objective's callbacks (DPO: refresh the reference every ``reference_refresh_epochs`` epochs)."""
@@ -434,10 +388,12 @@ class DriveDPOAgent(AbstractAgent):
                 ck_vocab.float(), torch.from_numpy(self._vocabulary.astype(np.float32))
             )
             if not same:
-                if self.use_checkpoint_vocabulary:
+                if self.settings.vocabulary.adopt_from_checkpoint:
                     self._vocabulary_source = f"checkpoint {path}"
                     self._install_vocabulary(ck_vocab.double().numpy())
-                    self._feature_builders = build_feature_builders(self.model_config, self.missing_camera)
+                    self._feature_builders = build_feature_builders(
+                        self.model_config, self.settings.inputs.missing_camera
+                    )
                 elif ck_vocab.ndim != 3 or ck_vocab.shape[1] != self.policy.num_poses:
                     raise ValueError(
                         f"{path}: trained with {tuple(ck_vocab.shape)} anchors, incompatible with the configured "

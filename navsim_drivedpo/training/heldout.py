@@ -25,7 +25,8 @@ class HeldoutPairs:
         from ..losses.safety_dpo import safety_dpo_loss
 
         self.dataset = dataset
-        self.beta = float(agent.safety_dpo_config.beta)
+        dpo_config = agent.settings.objective.safety_dpo
+        self.beta = float(dpo_config.beta)
         n = len(dataset)
         self.batches = [np.arange(i, min(i + batch_size, n)) for i in range(0, n, batch_size)]
         gen = torch.Generator().manual_seed(int(seed) * 7919 + 104729)
@@ -36,10 +37,11 @@ class HeldoutPairs:
             for idx in self.batches:
                 feats, targs = collate(dataset, idx)
                 logits = agent(feats)["logits"]
-                human = agent._human(targs).to(logits.device)
-                scores = {k: v.to(logits.device) for k, v in agent._scores(targs).items()}
+                device = targs["trajectory"].device
+                human = agent.objective.human(targs, device).to(logits.device)
+                scores = {k: v.to(logits.device) for k, v in agent.objective.score_targets(targs, device).items()}
                 res = safety_dpo_loss(
-                    logits, logits, agent._loss_anchors, human, scores, agent.safety_dpo_config, generator=gen
+                    logits, logits, agent.objective.anchors_on(agent.device), human, scores, dpo_config, generator=gen
                 )
                 c, r = res.chosen.clamp_min(0), res.rejected.clamp_min(0)
                 log_pi = torch.log_softmax(logits.double(), dim=-1)

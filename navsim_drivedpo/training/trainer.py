@@ -133,7 +133,7 @@ def train_stage(
     run = _StageRun(cfg, stage, loss_name, st, out, agent, dataset, opt, sched, heldout=heldout, freeze_bn=freeze_bn)
     last = os.path.join(out, "state_last.pt")
     start_epoch, step, last = _open_logs(run, last, resume)
-    every = int(agent.safety_dpo_config.reference_refresh_epochs) if stage == "dpo" else 0
+    every = int(agent.settings.objective.safety_dpo.reference_refresh_epochs) if stage == "dpo" else 0
     if heldout is not None and start_epoch == 0:
         run.log.write({"stage": loss_name, "epoch": -1, "step": step, "heldout": True, **heldout.evaluate(agent)})
     for epoch in range(start_epoch, st.epochs):

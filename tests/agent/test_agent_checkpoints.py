@@ -141,7 +141,7 @@ def test_agent_from_light_yaml(vocab_path, records, monkeypatch):
     assert agent.model_config.d_model == 32 and agent.model_config.use_camera is True
     assert agent.model_config.lidar_height == 64 and agent.num_anchors == 64
     assert agent.loss_name == "dpo" and agent.safety_dpo_config.beta == pytest.approx(0.2)
-    assert agent.lr == pytest.approx(1e-4) and agent.checkpoint_path is None
+    assert agent.settings.optimizer.lr == pytest.approx(1e-4) and agent.settings.checkpoints.path is None
     assert agent.safety_dpo_config.distillation.w1 == pytest.approx(0.1)
     traj = agent.compute_trajectory(records[0].scene.get_agent_input())
     assert traj.poses.shape == (8, 3)  # NAVSIM v1.1's sampling (the YAML's trajectory_sampling), from 40-pose anchors
