@@ -132,7 +132,7 @@ def train_stage(
     sched = _scheduler(opt, st, st.epochs * batches_per_epoch)
     run = _StageRun(cfg, stage, loss_name, st, out, agent, dataset, opt, sched, heldout=heldout, freeze_bn=freeze_bn)
     last = os.path.join(out, "state_last.pt")
-    start_epoch, step, last = _open_logs(run, last, resume)
+    start_epoch, step = _open_logs(run, last, resume)  # the states go on to ``last``, whichever file resumed
     every = int(agent.settings.objective.safety_dpo.reference_refresh_epochs) if stage == "dpo" else 0
     if heldout is not None and start_epoch == 0:
         run.log.write({"stage": loss_name, "epoch": -1, "step": step, "heldout": True, **heldout.evaluate(agent)})
@@ -179,17 +179,23 @@ def _check_cache_vocabulary(cfg: TrainConfig, agent, loss_name: str) -> None:
         )
 
 
+def _has_state(out: str, last: str) -> bool:
+    """Whether a stage folder holds a training state to resume from: ``last`` or an epoch state beside it."""
+    return os.path.exists(last) or any(f.startswith("state_epoch") and f.endswith(".pt") for f in os.listdir(out))
+
+
 def _open_logs(run: _StageRun, last: str, resume: bool) -> tuple:
-    """``(start epoch, step, state path)``: with ``resume`` and a saved state, the agent, optimiser, scheduler and
-    RNG states restored from it and the logs trimmed to its step; otherwise epoch 0, step 0 and fresh logs."""
+    """``(start epoch, step)``: with ``resume`` and a saved state (``last``, or an epoch state beside it when
+    ``last`` is damaged or missing: :func:`load_resume_state`), the agent, optimiser, scheduler and RNG states
+    restored from it and the logs trimmed to its step; otherwise epoch 0, step 0 and fresh logs."""
     metrics, pairs = os.path.join(run.out, "metrics.jsonl"), os.path.join(run.out, "dpo_pairs.jsonl")
-    if not (resume and os.path.exists(last)):
+    if not (resume and _has_state(run.out, last)):
         run.log, run.pair_log = MetricsLog(metrics), MetricsLog(pairs)
-        return 0, 0, last
+        return 0, 0
     agent = run.agent
-    state, last = load_resume_state(run.out, last)
+    state, src = load_resume_state(run.out, last)
     if state.get("stage") != run.loss_name:
-        raise ValueError(f"{last}: is a '{state.get('stage')}' state, not '{run.loss_name}'")
+        raise ValueError(f"{src}: is a '{state.get('stage')}' state, not '{run.loss_name}'")
     if state.get("vocabulary_sha256") and state["vocabulary_sha256"] != agent.vocabulary_sha256:
         from ..common.errors import VocabularyMismatchError
 
@@ -197,7 +203,7 @@ def _open_logs(run: _StageRun, last: str, resume: bool) -> tuple:
             agent.vocabulary_sha256,
             f"the agent's vocabulary {agent.vocabulary_path}",
             state["vocabulary_sha256"],
-            f"training state {last}",
+            f"training state {src}",
             "resume",
         )
     agent.load_state_dict(state["agent"])
@@ -207,7 +213,7 @@ def _open_logs(run: _StageRun, last: str, resume: bool) -> tuple:
     start_epoch, step = int(state["epoch"]) + 1, int(state["step"])
     run.log = MetricsLog(metrics, keep_until_step=step)
     run.pair_log = MetricsLog(pairs, keep_until_step=step)
-    return start_epoch, step, last
+    return start_epoch, step
 
 
 def _train_epoch(run: _StageRun, epoch: int, step: int, stop_after_steps: Optional[int]) -> tuple:

@@ -114,6 +114,21 @@ def test_a_truncated_state_last_falls_back_to_the_epoch_state_beside_it(setup, t
     b = torch.load(resumed, weights_only=True)["state_dict"]
     for k in a:
         assert torch.equal(a[k], b[k]), k  # the epoch-1 state is the same state: the run ends identical
+    # the resumed run writes its states to state_last.pt again (not into the epoch file it resumed from)
+    final = torch.load(last, weights_only=True)
+    assert int(final["epoch"]) == cfg.distill.epochs - 1
+    epochs = sorted(int(f.name[len("state_epoch") : -3]) for f in d.glob("state_epoch*.pt"))
+    assert epochs == [cfg.distill.epochs - 1, cfg.distill.epochs]
+    for f in d.glob("state_epoch*.pt"):
+        assert int(torch.load(f, weights_only=True)["epoch"]) + 1 == int(f.name[len("state_epoch") : -3])
+    # state_last.pt deleted outright: resumed from the epoch state too, not retrained from scratch
+    cfg3 = _cfg(setup, tmp_path / "gone")
+    assert train_stage(cfg3, "distill", dataset=ds, stop_after_steps=3) == ""
+    (tmp_path / "gone" / "distill" / "state_last.pt").unlink()
+    again = train_stage(cfg3, "distill", dataset=ds, resume=True)
+    assert "resuming from" in capsys.readouterr().out
+    c = torch.load(again, weights_only=True)["state_dict"]
+    assert all(torch.equal(a[k], c[k]) for k in a)
     # nothing loadable: one clear error naming the files, no traceback of torch's zip reader
     cfg2 = _cfg(setup, tmp_path / "none")
     assert train_stage(cfg2, "distill", dataset=ds, stop_after_steps=3) == ""
