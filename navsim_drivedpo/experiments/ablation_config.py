@@ -160,6 +160,15 @@ class AblationConfig:
 
     def __post_init__(self) -> None:
         _check_upper_bounds(self)  # first: no other check (or work) sees a size beyond its bound
+        # then field by field, in this order (the first bad field is the one named)
+        self._check_data()
+        self._check_schedule()
+        self._check_agent()
+        self._check_runs()
+        self._check_protocol()
+
+    def _check_data(self) -> None:
+        """The suite, pool, vocabulary and K (what the data fingerprint depends on)."""
         if not isinstance(self.name, str) or not self.name:
             _fail("name", f"must be a non-empty string, got {self.name!r}")
         self.suite_scenes = _int("suite_scenes", self.suite_scenes, 6)
@@ -183,6 +192,9 @@ class AblationConfig:
         if self.pool_trajectories < self.anchors:
             _fail("pool_trajectories", f"must be >= anchors ({self.anchors}) for k-means, got {self.pool_trajectories}")
         self.kmeans_seed = _int("kmeans_seed", self.kmeans_seed, 0)
+
+    def _check_schedule(self) -> None:
+        """Seeds, epochs, batch, optimiser, schedule and the unified target's weights."""
         self.seeds = _int("seeds", self.seeds, 1)
         self.distill_epochs = _int("distill_epochs", self.distill_epochs, 1)
         self.dpo_epochs = _int("dpo_epochs", self.dpo_epochs, 1)
@@ -197,6 +209,9 @@ class AblationConfig:
         self.unified_w2 = _float("unified_w2", self.unified_w2)
         if self.unified_w1 == 0.0 or self.unified_w2 == 0.0:
             _fail("unified_w1", "unified uses both signals: unified_w1 and unified_w2 must both be > 0")
+
+    def _check_agent(self) -> None:
+        """The agent YAML and its overrides (the protocol sets the vocabulary, cache, checkpoints and loss)."""
         if not isinstance(self.agent, str) or not os.path.exists(self.agent):
             _fail("agent", f"agent YAML not found: {self.agent!r}")
         if not isinstance(self.agent_overrides, dict):
@@ -207,6 +222,9 @@ class AblationConfig:
         for k in ("vocabulary_path", "pdms_cache_path", "checkpoint_path", "init_checkpoint_path", "loss"):
             if k in self.agent_overrides:
                 _fail("agent_overrides", f"'{k}' is set by the protocol, not by the config")
+
+    def _check_runs(self) -> None:
+        """Train evaluation subset, workers, variants (normalised to table order), references."""
         if self.train_eval_scenes is not None:
             self.train_eval_scenes = _int("train_eval_scenes", self.train_eval_scenes, 1)
         self.workers = _int("workers", self.workers, 1)
@@ -220,6 +238,9 @@ class AblationConfig:
         self.variants = [v for v in VARIANT_NAMES if v in self.variants]  # table order, no duplicates
         if not isinstance(self.references, bool):
             _fail("references", f"must be a bool, got {self.references!r}")
+
+    def _check_protocol(self) -> None:
+        """The protocol and the converged protocol's fields (plateau rule, cap, power target, replication)."""
         if self.protocol not in PROTOCOLS:
             _fail("protocol", f"must be one of {PROTOCOLS}, got {self.protocol!r}")
         self.plateau_tol = _float("plateau_tol", self.plateau_tol, 0.0, strict=True)
@@ -320,8 +341,9 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     # Safety DPO after converged distillation (docs/ablation.md, "dpo-converged"), sized for 2 shared CPU cores:
     # half the proving-ground suite (1,008 train scenes), the light LiDAR-only model (half the C&L model's cost per
     # sample), N = 512 anchors from 6,144 pool humans (the paper's ~12 per anchor), K = N / 8 = 64; a start chosen
-    # on val by the plateau rule (8 epochs, then cycles of 2, start capped at 10 epochs); the DPO stage = one cycle
-    # (2 epochs); 3 seeds; a replication test split (the 108 test scenes of a 720-scene suite of seed 1)
+    # on val by the plateau rule (8 epochs, then cycles of 2, start capped at the paper's 30 epochs; a cap of 10 never
+    # let the rule fire, docs/ablation.md); the DPO stage = one cycle (2 epochs); 3 seeds; a replication test split
+    # (the 108 test scenes of a 720-scene suite of seed 1)
     "dpo-converged": dict(
         name="dpo-converged",
         protocol="converged",
@@ -331,7 +353,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
         agent_overrides={"config": {"preset": "light", "use_camera": False}},
         distill_epochs=8,
         dpo_epochs=2,
-        max_start_epochs=10,
+        max_start_epochs=30,
         seeds=3,
         variants=list(CONVERGED_VARIANTS),
         references=False,

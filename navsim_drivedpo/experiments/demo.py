@@ -55,21 +55,44 @@ def run_demo(
 ) -> Dict[str, Dict[str, float]]:
     """The whole pipeline into ``out``; ``agent`` is an agent YAML (default: :data:`LIGHT_AGENT_CONFIG`,
     written to ``out/agent_light.yaml``). Returns {agent label: {column: value}}."""
-    from ..anchors.build import build_vocabulary, write_vocabulary
-    from ..anchors.trajectories import trajectories_from_scenes
-    from ..caches import build_cache
-    from ..evaluation.common import load_agent
-    from ..evaluation.evaluate import evaluate_agent
-    from ..scenes.summary import format_summary, summarize
-    from ..synthetic.generator import generate_suite
-    from ..training.trainer import StageConfig, TrainConfig, train
-
     t_all = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     scenes = os.path.join(out, "scenes")
-    timings: Dict[str, float] = {}
+    timings: Dict[str, float] = {}  # step -> wall seconds, in step order (the results' "Timings" line)
     if agent is None:
         agent = write_light_agent_yaml(os.path.join(out, "agent_light.yaml"))
+    vocab, cache = _data(out, scenes, n, seed, anchors, workers, timings)
+    train_out = os.path.join(out, "train")
+    policies = _train(
+        train_out, out, scenes, cache, vocab, agent, seed, batch_size, distill_epochs, dpo_epochs, timings
+    )
+    results, per_scene, csvs = _evaluate(out, scenes, vocab, agent, policies, timings)
+
+    t = _step("6/6 results and figures")
+    table = results_table(results)
+    print(table)
+    paired = paired_lines(per_scene)
+    print(paired)
+    figures = os.path.join(out, "figures")
+    made = _figures(figures, scenes, train_out, csvs, policies["dpo"], vocab, agent)
+    timings["figures"] = time.perf_counter() - t
+    total = time.perf_counter() - t_all
+    with open(os.path.join(out, "results.md"), "w") as fh:
+        fh.write(f"# DriveDPO demo ({n} synthetic scenes, seed {seed}, {anchors} anchors)\n\n{table}\n\n{paired}\n\n")
+        fh.write("Timings [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()) + f", total {total:.1f}\n\n")
+        fh.write("Figures: " + ", ".join(os.path.relpath(p, out) for p in made) + "\n")
+    print(f"\nresults: {os.path.join(out, 'results.md')}; figures: {figures}/ ({len(made)} files); total {total:.0f} s")
+    return results
+
+
+def _data(out: str, scenes: str, n: int, seed: int, anchors: int, workers: int, timings: Dict[str, float]):
+    """Steps 1-3: the scenes, the vocabulary (k-means of the train split's humans), the per-anchor PDMS cache;
+    returns (vocabulary path, cache folder)."""
+    from ..anchors.build import build_vocabulary, write_vocabulary
+    from ..anchors.trajectories import trajectories_from_scenes
+    from ..caches import build_cache
+    from ..scenes.summary import format_summary, summarize
+    from ..synthetic.generator import generate_suite
 
     t = _step(f"1/6 synthetic scenario suite: {n} scenes, seed {seed} -> {scenes}")
     generate_suite(scenes, n, seed)
@@ -100,8 +123,16 @@ def run_demo(
         first = "; ".join(f"{tok}: {why}" for tok, why in list(failed.items())[:3])
         raise RuntimeError(f"cache build failed on {len(failed)} scenes (first: {first}); see {cache}")
     timings["cache"] = time.perf_counter() - t
+    return vocab, cache
 
-    train_out = os.path.join(out, "train")
+
+def _train(
+    train_out, out, scenes, cache, vocab, agent, seed, batch_size, distill_epochs, dpo_epochs, timings
+) -> Dict[str, str]:
+    """Step 4: unified distillation, Safety DPO and its control (a finished stage is reused); returns
+    {'distill' | 'dpo' | 'control': policy path}."""
+    from ..training.trainer import StageConfig, TrainConfig, train
+
     cfg = TrainConfig(
         scenes=scenes,
         pdms_cache=cache,
@@ -136,6 +167,14 @@ def run_demo(
     p = os.path.join(ctl_cfg.out, "distill", "policy.pt")
     policies["control"] = p if os.path.exists(p) else train(ctl_cfg, ["distill"], resume=True)["distill"]
     timings["train_control"] = time.perf_counter() - t
+    return policies
+
+
+def _evaluate(out, scenes, vocab, agent, policies, timings):
+    """Step 5: every checkpoint and baseline on the test split; returns ({label: {column: value}},
+    {label: {token: PDMS}}, the per-agent CSV paths)."""
+    from ..evaluation.common import load_agent
+    from ..evaluation.evaluate import evaluate_agent
 
     t = _step("5/6 evaluation on the test split (our PDM scorer; NAVSIM run_pdm_score columns)")
     results: Dict[str, Dict[str, float]] = {}
@@ -171,22 +210,7 @@ def run_demo(
         )
         csvs.append(df.attrs["csv_path"])
     timings["evaluate"] = time.perf_counter() - t
-
-    t = _step("6/6 results and figures")
-    table = results_table(results)
-    print(table)
-    paired = paired_lines(per_scene)
-    print(paired)
-    figures = os.path.join(out, "figures")
-    made = _figures(figures, scenes, train_out, csvs, policies["dpo"], vocab, agent)
-    timings["figures"] = time.perf_counter() - t
-    total = time.perf_counter() - t_all
-    with open(os.path.join(out, "results.md"), "w") as fh:
-        fh.write(f"# DriveDPO demo ({n} synthetic scenes, seed {seed}, {anchors} anchors)\n\n{table}\n\n{paired}\n\n")
-        fh.write("Timings [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()) + f", total {total:.1f}\n\n")
-        fh.write("Figures: " + ", ".join(os.path.relpath(p, out) for p in made) + "\n")
-    print(f"\nresults: {os.path.join(out, 'results.md')}; figures: {figures}/ ({len(made)} files); total {total:.0f} s")
-    return results
+    return results, per_scene, csvs
 
 
 #: the control's row: the DPO stage's settings and start, the distillation loss

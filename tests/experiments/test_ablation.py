@@ -222,12 +222,12 @@ def test_run_workers_die_when_ablate_alone_is_killed(tmp_path):
     pids = tmp_path / "pids"
     code = (
         "import os, time\n"
-        "from navsim_drivedpo.experiments.ablation import _executor\n"
+        "from navsim_drivedpo.experiments.ablation_pool import executor\n"
         "def job(path):\n"
         "    open(path + '.' + str(os.getpid()), 'w').close()\n"
         "    time.sleep(60)\n"
         "if __name__ == '__main__':\n"
-        "    ex = _executor(2)\n"
+        "    ex = executor(2)\n"
         f"    fs = [ex.submit(job, {str(pids)!r}) for _ in range(2)]\n"
         "    time.sleep(120)\n"
     )
@@ -264,3 +264,13 @@ def test_run_workers_die_when_ablate_alone_is_killed(tmp_path):
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_reference_rows_follow_references_order_not_completion_order():
+    """The references' rows come in REFERENCES order whichever of their parallel jobs finished first."""
+    from navsim_drivedpo.experiments.ablation_tables import REFERENCES, _rows
+
+    m = {"all": {"n": 1, "PDMS": 0.5}}
+    refs = {name: {"test": m} for name, _ in reversed(REFERENCES)}  # completion order: the last one first
+    rows = _rows(preset("tiny"), {}, refs)
+    assert [r["variant"] for r in rows] == [name for name, _ in REFERENCES]

@@ -9,8 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from navsim_drivedpo.experiments.ablation_config import AblationConfig, preset
-from navsim_drivedpo.experiments.converged import run_converged
+from navsim_drivedpo.experiments.ablation_config import AblationConfig, load_config, preset
+from navsim_drivedpo.experiments.converged import _job, _Plan, run_converged
+from navsim_drivedpo.experiments.converged_tables import step_name
 from navsim_drivedpo.experiments.paired_stats import plateau_step
 
 
@@ -134,3 +135,25 @@ def test_converged_config_validation():
         AblationConfig(protocol="converged", variants=["control"], distill_epochs=5, max_start_epochs=4)
     p = preset("dpo-converged")
     assert p.protocol == "converged" and p.dpo_samples == p.anchors // 8 and p.seeds >= 3
+
+
+def test_raising_the_cap_reuses_the_finished_chain_and_extends_it(tmp_path):
+    """The preset's cap (30 epochs) over an ``--out`` of a lower cap (``--config`` with ``max_start_epochs: 10``):
+    the finished steps keep their fingerprints (reused, not retrained), and a chain that still gains is continued
+    instead of capped."""
+    y = tmp_path / "cap.yaml"
+    y.write_text("max_start_epochs: 10\n")
+    old, new = load_config("dpo-converged", str(y)), load_config("dpo-converged")
+    assert (old.max_start_epochs, new.max_start_epochs) == (10, 30)
+    out = str(tmp_path / "out")
+    for kind, c, v in (("step", 0, "control"), ("step", 2, "control"), ("dpo", 1, "dpo_imitation")):
+        assert _job(old, out, kind, c, 1, v) == _job(new, out, kind, c, 1, v)
+    # mean val PDMS per step (3 seeds): +0.01 per cycle, then +0.002 from cycle3 to cycle4
+    val = [0.60, 0.61, 0.62, 0.63, 0.632]
+    res = {(step_name(c), s): {"val": {"all": {"PDMS": val[c]}}} for c in range(3) for s in range(old.seeds)}
+    assert _Plan(old).decision(res) == (1, True)  # the old cap (10 epochs = cycle1): capped, control cycle2
+    assert _Plan(new).decision(res) == (None, False)  # the raised cap: not decided yet ...
+    assert sorted({(k, c) for k, c, _, _ in _Plan(new).needed(res)}) == [("step", 3)]  # ... the next cycle runs
+    res.update({(step_name(c), s): {"val": {"all": {"PDMS": val[c]}}} for c in (3, 4) for s in range(old.seeds)})
+    assert _Plan(new).decision(res) == (3, False)  # the rule fires: start cycle3 (14 epochs), control cycle4
+    assert _Plan(new).max_step == (30 - 8) // 2 + 1

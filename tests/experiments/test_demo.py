@@ -58,7 +58,7 @@ def test_demo_agent_matches_shipped_light_config(tmp_path):
     assert ours.anchor_sampling == ours.output_sampling
     ref = agent_from_yaml(shipped_agent_yaml("drivedpo_agent_light"), trajectory_sampling=None)
     assert repr(ours.settings) == repr(ref.settings)
-    for attr in ("model_config", "distillation_config", "safety_dpo_config", "score_learning_config"):
+    for attr in ("model_config", "distillation_config", "safety_dpo_config"):  # score learning: in settings
         assert repr(getattr(ours, attr)) == repr(getattr(ref, attr)), attr
     simple = (int, float, str, bool, type(None))
     assert {k: v for k, v in vars(ours).items() if isinstance(v, simple)} == {
