@@ -46,7 +46,10 @@ class PlannerPath:
         """(K,) progress values -> (K, 3) poses (clipped to [1e-5, length], heading wrapped, NaN -> 0)."""
         d = np.clip(np.asarray(distances, dtype=np.float64), 1e-5, self.length)
         out = self._interp(d)
-        out[..., 2] = wrap_angle(out[..., 2])
+        # a contiguous copy: numpy 1.23's AVX-512 sin / cos pick their SIMD or their scalar (C library) loop by
+        # whether the output buffer lies inside the input's stride range, so a strided column could be wrapped
+        # one way or the other (an ulp apart) depending on where the allocator put the result
+        out[..., 2] = wrap_angle(np.ascontiguousarray(out[..., 2]))
         out[np.isnan(out)] = 0.0
         return out
 
