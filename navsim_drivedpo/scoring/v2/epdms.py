@@ -31,7 +31,7 @@ from ...common.vehicle import HALF_LENGTH, HALF_WIDTH, REAR_AXLE_TO_CENTER, foot
 from ...scenes.metric_scene import LANE_LAYERS, MetricScene, TrackedObjects
 from ...simulation.backend import Stage
 from ...simulation.trajectory_interpolation import interp_linear, candidates_to_global_states, principal_value
-from ..collisions import EGO_RADIUS, no_at_fault_collisions, time_to_collision
+from ..collisions import COLLISIONS, EGO_RADIUS, no_at_fault_collisions, time_to_collision
 from ..ego_areas import ego_areas
 from ..ego_geometry import box_corners
 from ..motion import MOTION
@@ -474,15 +474,25 @@ def proposal_metrics_v2(
     ctx = v2ctx.ctx
     states, coords, (cos, sin) = MOTION(backend).simulate_boxes(global_poses, ctx.start_state)
     multiple, non_drivable, oncoming = ego_areas(ctx, coords, backend)
-    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin))
+    n = TTC_LAST_STEP + 1
+    nc_contacts = ttc_contacts = None
+    paired = COLLISIONS(backend).nc_ttc_contacts(ctx, states, coords, cos, sin) if len(ctx.objects.tokens) else None
+    if paired is not None:
+        # one compiled pass for both metrics, as v1.1's, over all 41 steps: it lists the first contact t of every
+        # (candidate, TTC offset, object), so its contacts at t <= TTC_LAST_STEP are exactly those of a search over
+        # the first 32 steps (and the search compiled for full arrays serves both metrics and both metric sets)
+        nc_contacts, (p, t, o, si) = paired
+        keep = t < n
+        ttc_contacts = (p[keep], t[keep], o[keep], si[keep])
+    nc = no_at_fault_collisions(ctx, states, coords, multiple, non_drivable, backend, (cos, sin), nc_contacts)
     dac = np.where(non_drivable.any(axis=-1), 0.0, 1.0)
     in_inter = _in_intersection(ctx, coords[:, :, 4], backend)
     # v1.1's DDC with intersection steps not counted
     ddc = driving_direction_compliance(coords, oncoming & ~in_inter, backend)
-    n = TTC_LAST_STEP + 1
-    # views of the first 32 steps, no copies (the compiled contact search reads strided arrays as well)
+    # views of the first 32 steps, no copies
+    trig = (cos[:, :n], sin[:, :n])
     ttc = time_to_collision(
-        ctx, states[:, :n], coords[:, :n], multiple[:, :n], non_drivable[:, :n], backend, (cos[:, :n], sin[:, :n])
+        ctx, states[:, :n], coords[:, :n], multiple[:, :n], non_drivable[:, :n], backend, trig, ttc_contacts
     )
     return {
         "nc": nc,
