@@ -9,12 +9,15 @@ DEMO_OUT ?= demo_output
 
 venv: $(STAMP)
 
-# torch is pinned to the CPU build first so that nothing pulls a multi-GB CUDA build.
+# torch is pinned to the CPU build first so that nothing pulls a multi-GB CUDA build. The last step compiles the
+# scorer's numba kernels into numba's disk cache (about a minute, once per install), so that the first test run,
+# demo or cache build loads them instead of compiling them.
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip >/dev/null
 	$(PY) -m pip install "torch==2.13.0"
 	$(PY) -m pip install -e ".[test,viz,fast]"
+	$(PY) -m navsim_drivedpo.caches.preload
 	touch $(STAMP)
 
 demo: $(STAMP)

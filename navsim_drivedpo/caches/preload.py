@@ -12,8 +12,9 @@ which ``scoring`` may not import.
 
 from __future__ import annotations
 
+import sys
 import time
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -41,6 +42,33 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
+#: what :func:`compile_all` scores: v1.1, v2 log replay, v2 reactive IDM traffic
+ALL_SCORERS = (("v1.1", "non_reactive"), ("v2", "non_reactive"), ("v2", "reactive"))
+
+
+def compile_all(scorers: Sequence = ALL_SCORERS) -> float:
+    """Score 128 candidates of a tiny synthetic scene with every scorer in ``scorers`` ((metric set, traffic)
+    pairs), which compiles every compiled kernel they use into numba's disk cache (beside the package's sources)
+    when it is not there yet, and loads it otherwise; returns the seconds it took. ``make venv`` runs it once
+    after the install (``python -m navsim_drivedpo.caches.preload``), so that the first scoring call of a test
+    run, a demo or a cache build loads the kernels instead of compiling them."""
+    from ..scoring.scene_scorer import SceneScorer
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    world = None
+    while world is None:
+        world = generator.FAMILIES["lead_braking"](rng)
+    record = generator.world_to_record(world, "preload", "preload", rng, with_sensors=False)
+    t = np.arange(1, 41) * 0.1
+    speeds = np.linspace(0.0, 15.0, 128)[:, None]
+    cands = np.stack([speeds * t, np.zeros((128, 40)), np.zeros((128, 40))], axis=-1)
+    for metric_set, traffic in scorers:
+        lanes = {"lane_graph": record.lane_graph} if traffic == "reactive" else {}
+        SceneScorer(record.metric, metric_set, traffic=traffic, **lanes).score(cands, 0.1)
+    return time.perf_counter() - t0
+
+
 def warm_up_once() -> Optional[float]:
     """:func:`warm_up`, once per process (a process forked from a warmed one inherits it: nothing to do); the
     seconds the warm-up took, None when it failed: a warm-up never breaks a pool, the first scene then loads the
@@ -53,3 +81,8 @@ def warm_up_once() -> Optional[float]:
         except Exception:
             _seconds = None
     return _seconds
+
+
+if __name__ == "__main__":  # ``python -m navsim_drivedpo.caches.preload``: compile / load every kernel once
+    seconds = compile_all()
+    print(f"scorer kernels ready ({seconds:.1f} s)", file=sys.stderr)

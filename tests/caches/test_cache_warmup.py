@@ -42,3 +42,23 @@ def test_failed_warm_up_is_not_fatal(monkeypatch):
     monkeypatch.setattr(preload, "_seconds", None)
     monkeypatch.setattr(preload, "warm_up", broken)
     assert preload.warm_up_once() is None  # the first scene then loads the kernels
+
+
+def test_compile_all_scores_with_every_scorer(monkeypatch):
+    """``python -m navsim_drivedpo.caches.preload`` (run by ``make venv``) scores the warm-up scene with the v1.1,
+    v2 and reactive v2 scorers, so every kernel they use is compiled into numba's cache at install."""
+    from navsim_drivedpo.caches import preload
+    from navsim_drivedpo.scoring import scene_scorer
+
+    seen = []
+    real = scene_scorer.SceneScorer.score
+
+    def score(self, candidates, interval_s=0.1, **kw):
+        out = real(self, candidates, interval_s, **kw)
+        seen.append((self.metric_set, type(self.scorer).__name__, len(out.score)))
+        return out
+
+    monkeypatch.setattr(scene_scorer.SceneScorer, "score", score)
+    assert preload.compile_all() > 0
+    assert [s[0] for s in seen] == ["v1.1", "v2", "v2"] and all(n == 128 for *_, n in seen)
+    assert len({s[1] for s in seen}) == 3  # three distinct scorers (log replay v1.1, v2, reactive v2)
