@@ -180,4 +180,4 @@ class _CompiledComfort:
 
 
 #: comfort C, numpy and compiled (the same values)
-COMFORT = Stage("comfort", numpy=_NumpyComfort, numba=_CompiledComfort)
+COMFORT = Stage("comfort checks", numpy=_NumpyComfort, numba=_CompiledComfort)
