@@ -154,18 +154,23 @@ def observation_to_objects(observation: Any, num_steps: int = NUM_OBS_STEPS) -> 
     return TrackedObjects(tokens, types, present, poses, vel, sizes)
 
 
-def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Optional[str] = None) -> MetricScene:
-    """Convert a NAVSIM v1.1 ``MetricCache`` object into a MetricScene (see the module docstring)."""
-    es = mc.ego_state
+def _ego_from_cache(es: Any) -> EgoState:
+    """Our EgoState (footprint-centre pose, rear-axle velocity / acceleration in the ego frame) of the cache's
+    nuPlan ``EgoState``."""
     ra = es.rear_axle
     dyn = es.dynamic_car_state
     ex, ey = _inverse_footprint(ra.x, ra.y, ra.heading)
-    ego = EgoState(
+    return EgoState(
         int(es.time_point.time_us),
         np.array([ex[0], ey[0], ra.heading], np.float64),
         np.array([dyn.rear_axle_velocity_2d.x, dyn.rear_axle_velocity_2d.y], np.float64),
         np.array([dyn.rear_axle_acceleration_2d.x, dyn.rear_axle_acceleration_2d.y], np.float64),
     )
+
+
+def _reference_states(mc: Any, ego: EgoState) -> np.ndarray:
+    """(T, 8) reference (x, y, heading, vx, vy, ax, ay, steering; x / y inverted through the footprint) of the
+    cache's ``trajectory``, on the 10 Hz grid from the ego time (resampled when the samples are off it)."""
     states = mc.trajectory.get_sampled_trajectory()
     times = np.array([s.time_point.time_us for s in states], np.int64)
     expect = ego.time_us + 100_000 * np.arange(len(states))
@@ -193,27 +198,43 @@ def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Option
         np.float64,
     )
     ref[:, 0], ref[:, 1] = _inverse_footprint(ref[:, 0], ref[:, 1], ref[:, 2])
-    dm = mc.drivable_area_map
+    return ref
+
+
+def _drivable_map(dm: Any) -> MapPolygons:
+    """MapPolygons of the cache's ``drivable_area_map`` (exterior rings without the closing point; no holes, no
+    parent roadblock ids: '')."""
     geoms = list(dm._geometries)
-    dmap = MapPolygons(
+    return MapPolygons(
         [str(t) for t in dm.tokens],
         [t.name for t in dm.map_types],
         [""] * len(geoms),
         [np.asarray(g.exterior.coords, np.float64)[:-1] for g in geoms],
     )
+
+
+def _human_from_reference(ego: EgoState, ref: np.ndarray) -> np.ndarray:
+    """(8, 3) human trajectory approximated from the reference: its poses at 0.5 … 4 s (steps 5 … 40), in the ego
+    frame (m, m, rad)."""
+    idx = np.arange(5, 41, 5)
+    c, s = np.cos(ego.rear_axle[2]), np.sin(ego.rear_axle[2])  # np.cos kept (not to_ego_frame's math.cos)
+    dx, dy = ref[idx, 0] - ego.rear_axle[0], ref[idx, 1] - ego.rear_axle[1]
+    dh = ref[idx, 2] - ego.rear_axle[2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(dh)], -1)
+
+
+def metric_cache_to_scene(mc: Any, token: Optional[str] = None, log_name: Optional[str] = None) -> MetricScene:
+    """Convert a NAVSIM v1.1 ``MetricCache`` object into a MetricScene (see the module docstring)."""
+    ego = _ego_from_cache(mc.ego_state)
+    ref = _reference_states(mc, ego)
+    dmap = _drivable_map(mc.drivable_area_map)
     centerline = np.array([[p.x, p.y, p.heading] for p in mc.centerline.discrete_path], np.float64)
     objects = None if is_v2_metric_cache(mc) else observation_to_objects(mc.observation)
     path = Path(str(getattr(mc, "file_path", "")))
     parts = path.parts
     token = token or (parts[-2] if len(parts) >= 2 else "metric_cache")
     log_name = log_name or (parts[-4] if len(parts) >= 4 else "")
-    idx = np.arange(5, 41, 5)
-    c, s = np.cos(ego.rear_axle[2]), np.sin(ego.rear_axle[2])
-    dx, dy = ref[idx, 0] - ego.rear_axle[0], ref[idx, 1] - ego.rear_axle[1]
-    dh = ref[idx, 2] - ego.rear_axle[2]
-    human = np.stack(
-        [c * dx + s * dy, -s * dx + c * dy, wrap_angle(dh)], -1
-    )  # np.cos kept (not to_ego_frame's math.cos)
+    human = _human_from_reference(ego, ref)
     red: List[List[str]] = [[] for _ in range(NUM_OBS_STEPS)]
     extra = {"human_from": "reference", "source": "navsim-metric-cache", "file": str(path)}
     v2 = None
