@@ -43,6 +43,8 @@ SCHEDULERS = ("constant", "cosine")
 #: ``fixed``: the Tables 3 / 4 protocol (experiments/ablation.py); ``converged``: Safety DPO from a distillation
 #: start chosen on val by the plateau rule, against its equal-compute control (experiments/converged.py)
 PROTOCOLS = ("fixed", "converged")
+#: how the converged protocol chooses its start (AblationConfig.start_rule)
+START_RULES = ("plateau", "cap")
 #: the variants the ``converged`` protocol runs: the control and the DPO variants (all from the converged start)
 CONVERGED_VARIANTS = ("control", "dpo_vanilla", "dpo_distance", "dpo_imitation", "dpo_mode")
 #: variants that start from the same seed's ``unified`` policy (a second stage of ``dpo_epochs``)
@@ -151,6 +153,9 @@ class AblationConfig:
     plateau_tol: float = 0.005
     #: converged protocol: no start beyond this many distillation epochs (the cap; its control adds one cycle)
     max_start_epochs: int = 30
+    #: converged protocol: how the start is chosen: "plateau" (the rule above, on val, within the cap) or "cap"
+    #: (the start is the last step within ``max_start_epochs``, e.g. the paper's 30 epochs, whatever val does)
+    start_rule: str = "plateau"
     #: converged protocol: the effect (PDMS) the power calculation is stated for
     target_effect: float = 0.01
     #: a replication test split: the test-split scenes of a suite of ``replication_suite_scenes`` scenes of this
@@ -244,6 +249,8 @@ class AblationConfig:
         if self.protocol not in PROTOCOLS:
             _fail("protocol", f"must be one of {PROTOCOLS}, got {self.protocol!r}")
         self.plateau_tol = _float("plateau_tol", self.plateau_tol, 0.0, strict=True)
+        if self.start_rule not in START_RULES:
+            _fail("start_rule", f"must be one of {START_RULES}, got {self.start_rule!r}")
         self.max_start_epochs = _int("max_start_epochs", self.max_start_epochs, 1)
         if self.protocol == "converged" and self.max_start_epochs < self.distill_epochs:
             _fail("max_start_epochs", f"must be >= distill_epochs ({self.distill_epochs}), got {self.max_start_epochs}")

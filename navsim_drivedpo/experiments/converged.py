@@ -14,7 +14,8 @@ fingerprint is skipped):
    control's). The start is the first step c whose next cycle raises the **mean val PDMS over seeds** by less
    than ``plateau_tol`` (:func:`paired_stats.plateau_step`); its control is step c + 1, already trained by the
    rule. No start has more than ``max_start_epochs`` epochs (the cap: if the rule never fires, the last step
-   within the cap is the start, flagged ``capped``). A seed whose step is done may run its next cycle before the
+   within the cap is the start, flagged ``capped``; ``start_rule: cap`` skips the rule and starts at the cap,
+   e.g. the paper's 30 epochs). A seed whose step is done may run its next cycle before the
    other seeds finish theirs (speculative; an unneeded cycle is reported, not used).
 3. **DPO stage**: every DPO variant from the start, ``dpo_epochs`` epochs (same steps, learning rate, schedule,
    data order as the control's cycle); K = N / ``dpo_sample_divisor``.
@@ -141,7 +142,7 @@ class _Plan:
             if v is None:
                 break
             trace.append(v)
-        c = plateau_step(trace, self.cfg.plateau_tol)
+        c = plateau_step(trace, self.cfg.plateau_tol) if self.cfg.start_rule == "plateau" else None
         if c is not None and c + 1 <= self.max_step:
             return c, False
         if len(trace) == self.max_step + 1:
@@ -257,7 +258,8 @@ def _run(cfg: AblationConfig, out: str) -> Dict[str, Any]:
     families = _replication(cfg, out, vocab, timings)
     atomic_write_json(os.path.join(out, "timings.json"), timings, indent=1)
     extra = {REPLICATION: families} if families else None
-    _log(f"runs: start chain (plateau tol {cfg.plateau_tol:g} on val), then {len(cfg.variants) - 1} DPO variants")
+    rule = f"plateau tol {cfg.plateau_tol:g} on val" if cfg.start_rule == "plateau" else "start at the cap"
+    _log(f"runs: start chain ({rule}, cap {cfg.max_start_epochs} epochs), then {len(cfg.variants) - 1} DPO variants")
     t = time.perf_counter()
     state = _run_jobs(cfg, out, extra)
     if time.perf_counter() - t > 5.0:

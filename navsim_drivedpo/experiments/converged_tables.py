@@ -201,13 +201,17 @@ def _configuration(cfg: AblationConfig, s: Dict) -> List[str]:
         (
             "start rule",
             f"unified ({cfg.distill_epochs} epochs), then cycles of {cfg.dpo_epochs} distillation epochs; "
-            f"start = first step whose next cycle raises mean val PDMS by < {cfg.plateau_tol:g}; cap "
-            f"{cfg.max_start_epochs} epochs",
+            + (
+                f"start = first step whose next cycle raises mean val PDMS by < {cfg.plateau_tol:g}; cap "
+                f"{cfg.max_start_epochs} epochs"
+                if cfg.start_rule == "plateau"
+                else f"start = the last step within the cap of {cfg.max_start_epochs} epochs (start_rule: cap)"
+            ),
         ),
         (
             "start",
             f"{s['start']['step']} ({s['start']['epochs']} epochs)"
-            + (" — CAPPED, rule did not fire" if s["start"]["capped"] else ""),
+            + (" — CAPPED, rule did not fire" if s["start"]["capped"] and cfg.start_rule == "plateau" else ""),
         ),
         ("control", f"{s['control']['step']} ({s['control']['epochs']} epochs): one more cycle from the start"),
         ("DPO stage", f"{cfg.dpo_epochs} epochs from the start, the control's schedule and data order"),

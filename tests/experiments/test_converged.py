@@ -157,3 +157,24 @@ def test_raising_the_cap_reuses_the_finished_chain_and_extends_it(tmp_path):
     res.update({(step_name(c), s): {"val": {"all": {"PDMS": val[c]}}} for c in (3, 4) for s in range(old.seeds)})
     assert _Plan(new).decision(res) == (3, False)  # the rule fires: start cycle3 (14 epochs), control cycle4
     assert _Plan(new).max_step == (30 - 8) // 2 + 1
+
+
+def test_start_rule_cap_starts_at_the_cap_whatever_val_does(tmp_path):
+    """``start_rule: cap`` (the paper's fixed 30 epochs): the rule is not consulted; the chain runs to the cap's
+    control and the start is the last step within the cap. The runs are the plateau rule's (same fingerprints)."""
+    y = tmp_path / "cap.yaml"
+    y.write_text("start_rule: cap\nmax_start_epochs: 14\n")
+    cap = load_config("dpo-converged", str(y))
+    plateau = load_config("dpo-converged")
+    out = str(tmp_path / "out")
+    assert _job(cap, out, "step", 2, 0) == _job(plateau, out, "step", 2, 0)
+    val = [0.60, 0.601, 0.602, 0.603, 0.604]  # flat from the first cycle: the plateau rule fires at step 0
+    res = {(step_name(c), s): {"val": {"all": {"PDMS": val[c]}}} for c in range(2) for s in range(cap.seeds)}
+    assert _Plan(plateau).decision(res) == (0, False)
+    assert _Plan(cap).decision(res) == (None, False)
+    assert sorted({(k, c) for k, c, _, _ in _Plan(cap).needed(res)}) == [("step", 2)]
+    res.update({(step_name(c), s): {"val": {"all": {"PDMS": val[c]}}} for c in (2, 3, 4) for s in range(cap.seeds)})
+    assert _Plan(cap).max_step == (14 - 8) // 2 + 1 == 4
+    assert _Plan(cap).decision(res) == (3, True)  # start cycle3 = 14 epochs, control cycle4
+    with pytest.raises(ValueError, match=r"AblationConfig\.start_rule: must be one of"):
+        AblationConfig(start_rule="sometimes")
