@@ -42,12 +42,29 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 import shapely
 from shapely import STRtree
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import LineString, Polygon
 from shapely.ops import nearest_points
 
 from ..common.vehicle import HALF_LENGTH, HALF_WIDTH
-from ..scenes.lane_graph import LaneGraph
 from ..scenes.metric_scene import NUM_OBS_STEPS, TrackedObjects
+from .idm_map import Baseline, LaneMap, Path, box_polygon, principal_value
+
+__all__ = [
+    "NUM_SIM_STEPS",
+    "STEP_S",
+    "Baseline",
+    "IDMAgent",
+    "IDMConfig",
+    "IDMRollout",
+    "LaneMap",
+    "Path",
+    "box_polygon",
+    "current_vehicles",
+    "ego_free_mask",
+    "principal_value",
+    "reactive_objects",
+    "simulate_idm",
+]
 
 NUM_SIM_STEPS = 40  # 40 poses at 0.1 s after the current frame
 STEP_S = 0.1
@@ -67,160 +84,6 @@ class IDMConfig:
     add_open_loop_parked_vehicles: bool = True
     snap_threshold: float = 3.0
     heading_estimation_distance: float = 0.5  # nuPlan NuPlanPolylineMapObject default
-
-
-def principal_value(a):
-    """nuPlan ``principal_value``: (a + pi) mod 2 pi - pi."""
-    return (a - (-np.pi)) % (2 * np.pi) + (-np.pi)
-
-
-def box_polygon(x: float, y: float, h: float, length: float, width: float) -> Polygon:
-    """nuPlan ``OrientedBox.geometry``: corners FL, RL, RR, FR via ``translate_longitudinally_and_laterally``."""
-    hl, hw = length / 2.0, width / 2.0
-    half_pi = np.pi / 2.0
-    cl, sl = np.cos(h + half_pi), np.sin(h + half_pi)
-    c, s = np.cos(h), np.sin(h)
-    pts = []
-    for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)):
-        pts.append((x + ((lat * cl) + (lon * c)), y + ((lat * sl) + (lon * s))))
-    return Polygon(pts)
-
-
-def _interp_rows(knots: np.ndarray, values: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """scipy ``interp1d`` (linear, axis 0): searchsorted-left bracket clipped to [1, n-1]."""
-    n = len(knots)
-    j = np.clip(np.searchsorted(knots, q), 1, n - 1).astype(int)
-    lo, hi = j - 1, j
-    slope = (values[hi] - values[lo]) / (knots[hi] - knots[lo])[:, None]
-    return slope * (q - knots[lo])[:, None] + values[lo]
-
-
-class Path:
-    """nuPlan ``InterpolatedPath`` built by ``create_path_from_se2`` from (x, y, heading) waypoints."""
-
-    def __init__(self, states: np.ndarray):
-        states = np.asarray(states, dtype=np.float64)
-        xs, ys = states[:, 0], states[:, 1]
-        dx, dy = np.diff(xs), np.diff(ys)
-        d = np.concatenate(([dx], [dy]), axis=0)
-        progress = np.cumsum(np.append(0, np.sqrt(np.add.reduce(d * d, axis=0))))
-        repeated = np.isclose(np.diff(progress), 0.0)
-        keep = np.flatnonzero(~repeated)  # zip() with the (K-1)-long mask: the last waypoint is always dropped
-        if len(keep) < 2:
-            raise ValueError("IDM path needs >= 2 waypoints after nuPlan's filtering (baseline of >= 3 points)")
-        self.progress = progress[keep]
-        self.xy = states[keep, :2].copy()
-        self.heading = states[keep, 2].copy()
-        self._lin = np.stack([self.progress, self.xy[:, 0], self.xy[:, 1]], axis=1)
-        self._ang = np.unwrap(self.heading[:, None], axis=0)
-
-    @property
-    def start(self) -> float:
-        return float(self.progress[0])
-
-    @property
-    def end(self) -> float:
-        return float(self.progress[-1])
-
-    def states_at(self, progresses) -> np.ndarray:
-        """(Q, 4) progress, x, y, heading at the given progresses (interp1d + AngularInterpolator)."""
-        q = np.asarray(progresses, dtype=np.float64).reshape(-1)
-        if q.min() < self.start or q.max() > self.end:
-            raise ValueError("progress exceeds path")
-        # one searchsorted for both interpolators (the same bracket and arithmetic as interp1d's)
-        j = np.clip(np.searchsorted(self.progress, q), 1, len(self.progress) - 1)
-        lo = j - 1
-        k_lo = self.progress[lo]
-        span = (self.progress[j] - k_lo)[:, None]
-        dq = (q - k_lo)[:, None]
-        lin = (self._lin[j] - self._lin[lo]) / span * dq + self._lin[lo]
-        ang = principal_value((self._ang[j] - self._ang[lo]) / span * dq + self._ang[lo])
-        return np.concatenate([lin, ang], axis=1)
-
-    def sampled(self) -> np.ndarray:
-        return np.concatenate([self.progress[:, None], self.xy, self.heading[:, None]], axis=1)
-
-    def trim_up_to(self, p: float) -> np.ndarray:
-        """``trim_path_up_to_progress``: (M, 4) rows."""
-        cut = self.states_at([p])
-        idx = np.flatnonzero(self.progress > p)
-        if idx.size > 0:
-            return np.concatenate([cut, self.sampled()[idx[0] :]], axis=0)
-        return self.sampled()[-2:]
-
-    def trim(self, start: float, end: float) -> np.ndarray:
-        """``trim_path``: (M, 4) rows."""
-        se = self.states_at([start, end])
-        front = np.flatnonzero(self.progress > start)
-        tail = np.flatnonzero(self.progress < end)
-        if front.size == 0:
-            return self.sampled()[-2:]
-        if tail.size == 0:
-            return self.sampled()[:2]
-        return np.concatenate([se[:1], self.sampled()[front[0] : tail[-1] + 1], se[1:]], axis=0)
-
-
-class Baseline:
-    """nuPlan ``NuPlanPolylineMapObject`` of a lane baseline: discrete path, nearest pose / arc length."""
-
-    def __init__(self, xy: np.ndarray, heading_distance: float = 0.5):
-        self.line = LineString(np.asarray(xy, dtype=np.float64))
-        coords = np.asarray(self.line.coords)
-        v = np.diff(coords, axis=0)
-        ang = np.arctan2(v.T[1], v.T[0])
-        ang = np.append(ang, ang[-1])
-        self.discrete = np.concatenate([coords[:, :2], ang[:, None]], axis=1)
-        self._hd = heading_distance
-
-    def nearest_arc_length(self, x: float, y: float) -> float:
-        return self.line.project(Point(x, y))
-
-    def nearest_pose(self, x: float, y: float) -> Tuple[float, float, float]:
-        arc = self.nearest_arc_length(x, y)
-        s1 = self.line.interpolate(arc)
-        s2 = self.line.interpolate(arc + self._hd)
-        if s1 == s2:
-            s2 = self.line.interpolate(arc - self._hd)
-            heading = math.atan2(s1.y - s2.y, s1.x - s2.x)
-        else:
-            heading = math.atan2(s2.y - s1.y, s2.x - s1.x)
-        return s1.x, s1.y, heading
-
-
-class LaneMap:
-    """The map queries of nuPlan's ``NuPlanMap`` that the IDM agents use, over a :class:`LaneGraph`."""
-
-    def __init__(self, graph: LaneGraph, heading_distance: float = 0.5):
-        self.graph = graph
-        self.lane_polys = [Polygon(p) for p in graph.polygons]
-        self.inter_polys = [Polygon(p) for p in graph.intersections]
-        self.baselines = [Baseline(b, heading_distance) for b in graph.baselines]
-        self.is_lane = np.array([layer == "LANE" for layer in graph.layers], dtype=bool)
-
-    def _containing(self, x: float, y: float, lanes: bool) -> List[int]:
-        pt = Point(x, y)
-        return [i for i, p in enumerate(self.lane_polys) if self.is_lane[i] == lanes and p.contains(pt)]
-
-    def in_lane(self, x: float, y: float) -> bool:
-        return len(self._containing(x, y, True)) > 0
-
-    def in_intersection(self, x: float, y: float) -> bool:
-        pt = Point(x, y)
-        return any(p.contains(pt) for p in self.inter_polys)
-
-    def starting_segment(self, x: float, y: float, h: float) -> Tuple[Optional[int], Optional[float]]:
-        """nuPlan ``get_starting_segment``: (lane index, progress) or (None, None)."""
-        if self.in_lane(x, y):
-            segs = self._containing(x, y, True)
-        elif self.in_intersection(x, y):
-            segs = self._containing(x, y, False)
-        else:
-            return None, None
-        if not segs:
-            return None, None
-        diff = [self.baselines[i].nearest_pose(x, y)[2] - h for i in segs]
-        best = segs[int(np.argmin(np.abs(diff)))]
-        return best, self.baselines[best].nearest_arc_length(x, y)
 
 
 class IDMAgent:
@@ -298,28 +161,8 @@ class IDMRollout:
     parked: np.ndarray
 
 
-def simulate_idm(
-    vehicle_tokens: List[str],
-    vehicle_poses: np.ndarray,
-    vehicle_sizes: np.ndarray,
-    vehicle_velocities: np.ndarray,
-    ego_states: Optional[np.ndarray],
-    initial_ego_box: np.ndarray,
-    lane_map: LaneMap,
-    cfg: IDMConfig = IDMConfig(),
-    record: Optional[Dict[str, list]] = None,
-) -> IDMRollout:
-    """Run NAVSIM v2.2's reactive IDM traffic against one simulated ego trajectory.
-
-    ``ego_states=None``: the world without the ego after the current frame (no ego occupancy, no radius
-    filter; the initial ego box still shapes the agent build); ``record`` (a dict) then receives, per step, the
-    agents' box centres before the step ("centers": (K_t, 2)), their corridors ("corridors": K_t polygons),
-    which :func:`ego_free_mask` tests candidates against, and "tie": whether some lead choice had equidistant
-    candidates (then the STR-tree order, which the ego's presence changes, decides: no shortcut).
-
-    vehicle_*: the current frame's VEHICLEs (frame order): box-centre poses (V, 3), sizes (V, >= 2) length,
-    width, global velocities (V, 2). ego_states: (41, >= 5) simulated states (x, y, heading, vx, vy rear axle,
-    vx / vy in the ego frame); initial_ego_box: (4, 2) corners of the current ego footprint."""
+def _validated_inputs(vehicle_tokens, vehicle_poses, vehicle_sizes, vehicle_velocities, ego_states):
+    """(poses (V, 3), sizes (V, >= 2), velocities (V, 2), ego_states or None, the ego's speed at step 0 in m/s)."""
     V = len(vehicle_tokens)
     poses = np.asarray(vehicle_poses, dtype=np.float64).reshape(V, 3)
     sizes = np.asarray(vehicle_sizes, dtype=np.float64)
@@ -332,10 +175,12 @@ def simulate_idm(
         speed0 = np.nan  # only read for NaN agent velocities, which the ego-free world does not support
         if np.isnan(vels).any():
             raise ValueError("ego-free IDM world: NaN vehicle velocities need the ego's speed")
-    if record is not None:
-        record["centers"], record["corridors"], record["tie"] = [], [], False
+    return poses, sizes, vels, ego_states, speed0
 
-    # --- build_idm_agents_on_map_rails ---------------------------------------------------------------
+
+def _build_agents(vehicle_tokens, poses, sizes, vels, speed0, initial_ego_box, lane_map: LaneMap, cfg: IDMConfig):
+    """nuPlan ``build_idm_agents_on_map_rails``: (agents by token in frame order, their occupancy geometries,
+    every vehicle's starting segment (lane index, progress) or (None, None))."""
     init_occ: Dict[str, object] = {"ego": Polygon(np.asarray(initial_ego_box, dtype=np.float64))}
     occupancy: Dict[str, object] = {}
     agents: Dict[str, IDMAgent] = {}
@@ -362,9 +207,23 @@ def simulate_idm(
         # nuPlan reassigns its target_velocity argument here: a speed limit carries over to later agents
         target = limit or target
         agents[tok] = IDMAgent(tok, lane, sizes[i, :2], speed, progress, target, limit, cfg, Path(base.discrete))
-    idm_tokens = set(agents)
+    return agents, occupancy, start_seg
 
-    # static parts of the parked-vehicle test (current-frame pose, never changes)
+
+@dataclass
+class _ParkedStatics:
+    """The static parts of the parked-vehicle test (current-frame pose, never changes), per vehicle (V,):
+    stationary (|v| < 0.1 m/s), in_lanes (inside a LANE / INTERSECTION polygon), lateral (m from the starting
+    lane's baseline, NaN without one), boxes0 (current-frame box polygons)."""
+
+    stationary: np.ndarray
+    in_lanes: np.ndarray
+    lateral: np.ndarray
+    boxes0: list
+
+
+def _parked_statics(poses, sizes, vels, start_seg, lane_map: LaneMap) -> _ParkedStatics:
+    V = len(poses)
     stationary = np.hypot(vels[:, 0], vels[:, 1]) < 0.1
     in_lanes = np.array([lane_map.in_lane(x, y) or lane_map.in_intersection(x, y) for x, y, _ in poses], bool)
     lateral = np.full(V, np.nan)
@@ -373,6 +232,135 @@ def simulate_idm(
             sx, sy, _ = lane_map.baselines[lane].nearest_pose(poses[i, 0], poses[i, 1])
             lateral[i] = np.hypot(sx - poses[i, 0], sy - poses[i, 1])
     boxes0 = [box_polygon(poses[i, 0], poses[i, 1], poses[i, 2], sizes[i, 0], sizes[i, 1]) for i in range(V)]
+    return _ParkedStatics(stationary, in_lanes, lateral, boxes0)
+
+
+def _filter_out_of_range(agents, occupancy, ex, ey, radius: float) -> None:
+    """nuPlan ``_filter_agents_out_of_range``: drop the agents whose box centre is > radius m from (ex, ey)."""
+    centers = np.array([a.pose()[:2] for a in agents.values()])
+    dist = np.sqrt(((centers - np.array([ex, ey])) ** 2).sum(axis=1))
+    for tok in np.array(list(agents.keys()))[np.flatnonzero(dist > radius)]:
+        occupancy.pop(tok)
+        agents.pop(tok)
+
+
+def _lead_of(tok, agent: IDMAgent, hits, agents, ego, record) -> Tuple[float, float]:
+    """(gap in m, lead speed projected on the agent's heading in m/s): the nearest of the geometries ``hits``
+    on the agent's corridor (``get_nearest_entry_to`` of that map). ego: (heading, vx, vy) of step t - 1."""
+    others = {k: g for k, g in hits.items() if k not in tok}
+    geoms = list(others.values())
+    tree = STRtree(geoms)
+    own = hits[tok]
+    if record is not None and len(geoms) > 1:  # equidistant entries: the tree order decides
+        dd = shapely.distance(own, np.array(geoms, dtype=object))
+        record["tie"] = record["tie"] or int(np.sum(dd == dd.min())) > 1
+    nearest = geoms[int(tree.nearest(own))]
+    nearest_id = [k for k, g in others.items() if g is nearest][0]
+    p1, p2 = nearest_points(own, nearest)
+    gap = p1.distance(p2)
+    heading = float(agent.pose()[2])
+    if "ego" in nearest_id:
+        eh, evx, evy = ego
+        lead_v = float(np.hypot(evx, evy))
+        rel = eh - heading
+    elif "stop_line" in nearest_id:
+        lead_v, rel = 0.0, 0.0
+    elif nearest_id in agents:
+        lead_v = agents[nearest_id].velocity
+        rel = float(agents[nearest_id].pose()[2]) - heading
+    else:
+        lead_v, rel = 0.0, 0.0
+    rel = principal_value(rel)
+    c, s = np.cos(rel), np.sin(rel)
+    proj = float((np.array([[c, -s], [s, c]]) @ np.array([lead_v, 0.0]))[0])
+    return gap, proj
+
+
+def _propagate_agents(agents, occupancy, ego, tspan: float, record) -> None:
+    """One IDM step, agent by agent (later agents see the earlier ones' new projected footprints)."""
+    for tok, agent in agents.items():
+        path_line = agent.path_to_go()
+        for k in list(occupancy):
+            occupancy[k] = occupancy[k].simplify(1e-5, preserve_topology=True)
+        corridor = path_line.buffer(agent.width / 2, cap_style="flat")
+        if record is not None:
+            record["corridors"][-1].append(corridor)
+        # STRTreeOccupancyMap.intersects: tree query, exact test, in the tree's result order
+        keys, geoms_all = list(occupancy.keys()), list(occupancy.values())
+        found = STRtree(geoms_all).query(corridor)
+        hits = {keys[j]: geoms_all[j] for j in found if geoms_all[j].intersects(corridor)}
+        if tok not in hits:
+            raise RuntimeError("Agent's baseline does not intersect the agent itself")
+        if len(hits) > 1:
+            gap, proj = _lead_of(tok, agent, hits, agents, ego, record)
+            agent.propagate(gap, proj, 0.0, tspan)
+        else:
+            agent.propagate(agent.progress_to_go(), 0.0, agent.length / 2, tspan)
+        occupancy[tok] = agent.projected_footprint()
+
+
+def _observe(t, agents, index, vehicle_tokens, poses, vels, statics: _ParkedStatics, cfg: IDMConfig, out) -> None:
+    """``get_observation`` of step t into out = (present, poses, velocities, parked): the IDM agents, then the
+    open-loop parked vehicles."""
+    present, out_poses, out_vel, parked = out
+    active_boxes = []
+    for tok, agent in agents.items():
+        i = index[tok]
+        x, y, h = agent.pose()
+        present[i, t] = True
+        out_poses[i, t] = (x, y, h)
+        out_vel[i, t] = (agent.velocity * np.cos(h), agent.velocity * np.sin(h))
+        active_boxes.append(box_polygon(x, y, h, agent.length, agent.width))
+    if not cfg.add_open_loop_parked_vehicles:
+        return
+    for i, tok in enumerate(vehicle_tokens):
+        if tok in agents:
+            continue
+        collides = any(statics.boxes0[i].intersects(b) for b in active_boxes)
+        if collides:
+            continue
+        off_rails = not np.isnan(statics.lateral[i]) and statics.lateral[i] > cfg.snap_threshold
+        if (statics.stationary[i] and not statics.in_lanes[i]) or off_rails:
+            active_boxes.append(statics.boxes0[i])  # NAVSIM appends to the list it tests against
+            present[i, t] = True
+            parked[i, t] = True
+            out_poses[i, t] = poses[i]
+            out_vel[i, t] = vels[i]
+
+
+def simulate_idm(
+    vehicle_tokens: List[str],
+    vehicle_poses: np.ndarray,
+    vehicle_sizes: np.ndarray,
+    vehicle_velocities: np.ndarray,
+    ego_states: Optional[np.ndarray],
+    initial_ego_box: np.ndarray,
+    lane_map: LaneMap,
+    cfg: IDMConfig = IDMConfig(),
+    record: Optional[Dict[str, list]] = None,
+) -> IDMRollout:
+    """Run NAVSIM v2.2's reactive IDM traffic against one simulated ego trajectory.
+
+    ``ego_states=None``: the world without the ego after the current frame (no ego occupancy, no radius
+    filter; the initial ego box still shapes the agent build); ``record`` (a dict) then receives, per step, the
+    agents' box centres before the step ("centers": (K_t, 2)), their corridors ("corridors": K_t polygons),
+    which :func:`ego_free_mask` tests candidates against, and "tie": whether some lead choice had equidistant
+    candidates (then the STR-tree order, which the ego's presence changes, decides: no shortcut).
+
+    vehicle_*: the current frame's VEHICLEs (frame order): box-centre poses (V, 3), sizes (V, >= 2) length,
+    width, global velocities (V, 2). ego_states: (41, >= 5) simulated states (x, y, heading, vx, vy rear axle,
+    vx / vy in the ego frame); initial_ego_box: (4, 2) corners of the current ego footprint."""
+    V = len(vehicle_tokens)
+    poses, sizes, vels, ego_states, speed0 = _validated_inputs(
+        vehicle_tokens, vehicle_poses, vehicle_sizes, vehicle_velocities, ego_states
+    )
+    if record is not None:
+        record["centers"], record["corridors"], record["tie"] = [], [], False
+    agents, occupancy, start_seg = _build_agents(
+        vehicle_tokens, poses, sizes, vels, speed0, initial_ego_box, lane_map, cfg
+    )
+    idm_tokens = set(agents)
+    statics = _parked_statics(poses, sizes, vels, start_seg, lane_map)
 
     n = NUM_SIM_STEPS + 1
     present = np.zeros((V, n), dtype=bool)
@@ -383,88 +371,19 @@ def simulate_idm(
     out_poses[:, 0] = poses
     out_vel[:, 0] = vels
     index = {tok: i for i, tok in enumerate(vehicle_tokens)}
-    tspan = STEP_S
+    ego = None
     for t in range(1, n):
         if ego_states is not None:
             ex, ey, eh, evx, evy = ego_states[t - 1, :5]
+            ego = (eh, evx, evy)
             occupancy["ego"] = box_polygon(ex, ey, eh, 2.0 * HALF_LENGTH, 2.0 * HALF_WIDTH)
         if record is not None:
             record["centers"].append(np.array([a.pose()[:2] for a in agents.values()]).reshape(-1, 2))
             record["corridors"].append([])
-        # _filter_agents_out_of_range
         if agents and ego_states is not None:
-            centers = np.array([a.pose()[:2] for a in agents.values()])
-            dist = np.sqrt(((centers - np.array([ex, ey])) ** 2).sum(axis=1))
-            for tok in np.array(list(agents.keys()))[np.flatnonzero(dist > cfg.radius)]:
-                occupancy.pop(tok)
-                agents.pop(tok)
-        for tok, agent in agents.items():
-            path_line = agent.path_to_go()
-            for k in list(occupancy):
-                occupancy[k] = occupancy[k].simplify(1e-5, preserve_topology=True)
-            corridor = path_line.buffer(agent.width / 2, cap_style="flat")
-            if record is not None:
-                record["corridors"][-1].append(corridor)
-            # STRTreeOccupancyMap.intersects: tree query, exact test, in the tree's result order
-            keys, geoms_all = list(occupancy.keys()), list(occupancy.values())
-            found = STRtree(geoms_all).query(corridor)
-            hits = {keys[j]: geoms_all[j] for j in found if geoms_all[j].intersects(corridor)}
-            if tok not in hits:
-                raise RuntimeError("Agent's baseline does not intersect the agent itself")
-            if len(hits) > 1:
-                # the lead: nearest of the geometries ON the corridor (get_nearest_entry_to of that map)
-                others = {k: g for k, g in hits.items() if k not in tok}
-                geoms = list(others.values())
-                tree = STRtree(geoms)
-                own = hits[tok]
-                if record is not None and len(geoms) > 1:  # equidistant entries: the tree order decides
-                    dd = shapely.distance(own, np.array(geoms, dtype=object))
-                    record["tie"] = record["tie"] or int(np.sum(dd == dd.min())) > 1
-                nearest = geoms[int(tree.nearest(own))]
-                nearest_id = [k for k, g in others.items() if g is nearest][0]
-                p1, p2 = nearest_points(own, nearest)
-                gap = p1.distance(p2)
-                heading = float(agent.pose()[2])
-                if "ego" in nearest_id:
-                    lead_v = float(np.hypot(evx, evy))
-                    rel = eh - heading
-                elif "stop_line" in nearest_id:
-                    lead_v, rel = 0.0, 0.0
-                elif nearest_id in agents:
-                    lead_v = agents[nearest_id].velocity
-                    rel = float(agents[nearest_id].pose()[2]) - heading
-                else:
-                    lead_v, rel = 0.0, 0.0
-                rel = principal_value(rel)
-                c, s = np.cos(rel), np.sin(rel)
-                proj = float((np.array([[c, -s], [s, c]]) @ np.array([lead_v, 0.0]))[0])
-                agent.propagate(gap, proj, 0.0, tspan)
-            else:
-                agent.propagate(agent.progress_to_go(), 0.0, agent.length / 2, tspan)
-            occupancy[tok] = agent.projected_footprint()
-        # get_observation
-        active_boxes = []
-        for tok, agent in agents.items():
-            i = index[tok]
-            x, y, h = agent.pose()
-            present[i, t] = True
-            out_poses[i, t] = (x, y, h)
-            out_vel[i, t] = (agent.velocity * np.cos(h), agent.velocity * np.sin(h))
-            active_boxes.append(box_polygon(x, y, h, agent.length, agent.width))
-        if cfg.add_open_loop_parked_vehicles:
-            for i, tok in enumerate(vehicle_tokens):
-                if tok in agents:
-                    continue
-                collides = any(boxes0[i].intersects(b) for b in active_boxes)
-                if collides:
-                    continue
-                off_rails = not np.isnan(lateral[i]) and lateral[i] > cfg.snap_threshold
-                if (stationary[i] and not in_lanes[i]) or off_rails:
-                    active_boxes.append(boxes0[i])  # NAVSIM appends to the list it tests against
-                    present[i, t] = True
-                    parked[i, t] = True
-                    out_poses[i, t] = poses[i]
-                    out_vel[i, t] = vels[i]
+            _filter_out_of_range(agents, occupancy, ex, ey, cfg.radius)
+        _propagate_agents(agents, occupancy, ego, STEP_S, record)
+        _observe(t, agents, index, vehicle_tokens, poses, vels, statics, cfg, (present, out_poses, out_vel, parked))
     idm = np.array([tok in idm_tokens for tok in vehicle_tokens], dtype=bool)
     return IDMRollout(list(vehicle_tokens), present, out_poses, out_vel, idm, parked)
 
