@@ -46,38 +46,19 @@ def _ring(quads: np.ndarray) -> np.ndarray:
     return shapely.polygons(np.concatenate([quads, quads[:, :1]], axis=1))
 
 
-def box_contacts(
-    ctx: ScoringContext,
-    ego_quads: np.ndarray,
-    ego_centers: np.ndarray,
-    ego_cos: np.ndarray,
-    ego_sin: np.ndarray,
-    step_offset: int,
-    mask: Optional[np.ndarray] = None,
-    shift: Optional[np.ndarray] = None,
-    first_only: bool = False,
-) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Contacts (closed boxes touching counts) between ego boxes at steps t = 0..T-1 and the objects present
-    at step t + step_offset. ego_quads (P, T, 4, 2) global ring corners FL, RL, RR, FR, translated by
-    ``shift`` (P, T, 2) when given (TTC projection); ego_centers (P, T, 2) already translated; mask (P, T)
-    optional eligibility. Returns (p, t, o) index arrays of contacts (only the first t of every (p, o) when
-    ``first_only``). The compiled path (backend "numba") is :func:`compiled_contacts`."""
-    objs = ctx.objects
-    P, T = ego_centers.shape[:2]
-    O = len(objs.tokens)
-    if O == 0:
-        return (np.zeros(0, int),) * 3
-    origin = ego_centers[0, 0]
-    steps = np.arange(T) + step_offset
+def _near_pairs(objs, ecx, ecy, steps, mask):
+    """Broad phase of :func:`box_contacts`: (p, t, o) index arrays, grouped by object, of the ego centres
+    ecx / ecy (P, T) within EGO_RADIUS + the object's radius (+ 1e-6 m) of a present object's centre at step
+    ``steps[t]``, eligible under ``mask`` (P, T) when given. None when no object passes the pruning."""
+    P, T = ecx.shape
     oc = objs.centers[:, steps]  # (O, T, 2)
     present = objs.present[:, steps]  # (O, T)
     ps, ts, os_ = [], [], []
-    # per-candidate bounding box of its (shifted) centre track, for object-level pruning
-    ecx, ecy = np.ascontiguousarray(ego_centers[..., 0]), np.ascontiguousarray(ego_centers[..., 1])
     mask_flat = mask.reshape(-1) if mask is not None else None
+    # per-candidate bounding box of its (shifted) centre track, for object-level pruning
     bx0, bx1 = ecx.min(axis=1), ecx.max(axis=1)
     by0, by1 = ecy.min(axis=1), ecy.max(axis=1)
-    for o in range(O):
+    for o in range(len(objs.tokens)):
         pres = present[o]
         if not pres.any():
             continue
@@ -102,10 +83,14 @@ def box_contacts(
         ts.append(t)
         os_.append(np.full(len(p), o))
     if not ps:
-        return (np.zeros(0, int),) * 3
-    p, t, o = np.concatenate(ps), np.concatenate(ts), np.concatenate(os_)
-    if len(p) == 0:
-        return p, t, o
+        return None
+    return np.concatenate(ps), np.concatenate(ts), np.concatenate(os_)
+
+
+def _touching(objs, p, t, o, steps, ecx, ecy, origin, ego_quads, ego_cos, ego_sin, shift) -> np.ndarray:
+    """Narrow phase of :func:`box_contacts`: (K,) True where the near pair (p, t, o) touches, by the OBB
+    separation margin (m, relative to ``origin``), with shapely deciding margins within AMBIGUOUS of zero."""
+    T = ecx.shape[1]
     st = steps[t]
     lin = p * T + t  # flat gathers are cheaper than 2-D fancy indexing
     ec = np.stack([ecx.reshape(-1)[lin], ecy.reshape(-1)[lin]], axis=-1) - origin
@@ -128,6 +113,40 @@ def box_contacts(
         if shift is not None:
             quads = quads + shift[p[amb], t[amb]][:, None, :]
         hit[amb] = shapely.intersects(_ring(quads), shapely.polygons(objs.corners[o[amb], st[amb]]))
+    return hit
+
+
+def box_contacts(
+    ctx: ScoringContext,
+    ego_quads: np.ndarray,
+    ego_centers: np.ndarray,
+    ego_cos: np.ndarray,
+    ego_sin: np.ndarray,
+    step_offset: int,
+    mask: Optional[np.ndarray] = None,
+    shift: Optional[np.ndarray] = None,
+    first_only: bool = False,
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contacts (closed boxes touching counts) between ego boxes at steps t = 0..T-1 and the objects present
+    at step t + step_offset. ego_quads (P, T, 4, 2) global ring corners FL, RL, RR, FR, translated by
+    ``shift`` (P, T, 2) when given (TTC projection); ego_centers (P, T, 2) already translated; mask (P, T)
+    optional eligibility. Returns (p, t, o) index arrays of contacts (only the first t of every (p, o) when
+    ``first_only``). The compiled path (backend "numba") is :func:`compiled_contacts`."""
+    objs = ctx.objects
+    P, T = ego_centers.shape[:2]
+    O = len(objs.tokens)
+    if O == 0:
+        return (np.zeros(0, int),) * 3
+    origin = ego_centers[0, 0]
+    steps = np.arange(T) + step_offset
+    ecx, ecy = np.ascontiguousarray(ego_centers[..., 0]), np.ascontiguousarray(ego_centers[..., 1])
+    pairs = _near_pairs(objs, ecx, ecy, steps, mask)
+    if pairs is None:
+        return (np.zeros(0, int),) * 3
+    p, t, o = pairs
+    if len(p) == 0:
+        return p, t, o
+    hit = _touching(objs, p, t, o, steps, ecx, ecy, origin, ego_quads, ego_cos, ego_sin, shift)
     p, t, o = p[hit], t[hit], o[hit]
     if first_only and len(p):  # grouped by object, then candidate, then t: keep the first t of each (o, p)
         key = o.astype(np.int64) * P + p
