@@ -78,22 +78,9 @@ def _ring(corners: np.ndarray) -> np.ndarray:
     return shapely.polygons(np.concatenate([corners, corners[..., :1, :]], axis=-2))
 
 
-def build_observation(
-    scene: MetricScene,
-    ego_rear_axle: np.ndarray,
-    route_lane_ids: Sequence[str],
-    current_mask: Optional[np.ndarray] = None,
-    map_radius: float = 100.0,
-    num_steps: int = 51,
-    sample_res: int = 2,
-    interval: float = 0.1,
-) -> PlannerObservation:
-    """Forecast of the scene's current objects (``current_mask`` (O,) selects the current-frame tracks;
-    default: those present at step 0) and of the red route lane connectors at step 0."""
-    o = scene.objects
-    mask = o.present[:, 0].copy() if current_mask is None else np.asarray(current_mask, bool) & o.present[:, 0]
-    ego_heading = ego_rear_axle[2]
-    ego_center = ego_rear_axle[:2] + REAR_AXLE_TO_CENTER * np.array([np.cos(ego_heading), np.sin(ego_heading)])
+def _select_objects(o, mask: np.ndarray, ego_center: np.ndarray, map_radius: float):
+    """(sel (O,) object indices in NAVSIM geometry order, their step-0 box corners (O, 4, 2)): the masked
+    objects within ``map_radius`` m of the ego centre, nearest first per category, capped per category."""
     idx = np.flatnonzero(mask)
     pose0 = o.poses[idx, 0]
     dist_ego = np.hypot(ego_center[0] - pose0[:, 0], ego_center[1] - pose0[:, 1]) if len(idx) else np.zeros(0)
@@ -117,18 +104,13 @@ def build_observation(
             srt = np.argsort(d[members])
             order += [members[k] for k in srt][:cap]
     sel = idx[order] if order else np.zeros(0, int)
-    types = [o.types[i] for i in sel]
     corners0 = corners0[order] if order else np.zeros((0, 4, 2))
-    pose0 = o.poses[sel, 0] if len(sel) else np.zeros((0, 3))
-    vel = o.velocities[sel, 0] if len(sel) else np.zeros((0, 2))
-    is_agent = np.array([t in AGENT_TYPES for t in types], dtype=bool)
-    speed = np.where(is_agent, np.hypot(vel[:, 0], vel[:, 1]), 0.0) if len(sel) else np.zeros(0)
-    forward = np.abs(wrap_angle(pose0[:, 2] - np.arctan2(vel[:, 1], vel[:, 0]))) < np.pi / 2
-    track_heading = np.where(forward, pose0[:, 2], wrap_angle(pose0[:, 2] + np.pi))
-    dxy = np.stack([np.cos(track_heading) * speed, np.sin(track_heading) * speed], axis=-1)
-    dxy[~is_agent] = 0.0
+    return sel, corners0
 
-    # red lights: route lane connectors red at step 0, with their map polygons
+
+def _red_lights(scene: MetricScene, route_lane_ids: Sequence[str]):
+    """(tokens ``red_light_<connector id>``, (R,) shapely lane polygons): the route lane connectors red at
+    step 0."""
     route = set(route_lane_ids)
     red_tokens, red_polys = [], []
     lane_poly = {
@@ -142,10 +124,13 @@ def build_observation(
         if lc in route and lc in lane_poly:
             red_tokens.append(f"{RED_LIGHT}_{lc}")
             red_polys.append(shapely.Polygon(lane_poly[lc]))
-    red_arr = np.array(red_polys, dtype=object)
+    return red_tokens, np.array(red_polys, dtype=object)
 
-    n_samples = (num_steps - 1) // sample_res + 1
-    O = len(sel)
+
+def _forecast_samples(corners0, pose0, dxy, red_arr, n_samples: int, sample_res: int, interval: float):
+    """Constant-velocity boxes per forecast sample s (time s * sample_res * interval s): corners (O, S, 4, 2),
+    centres (O, S, 2), and per sample the polygons (objects then red lights), their STR-tree and centroids."""
+    O = len(corners0)
     corners = np.zeros((O, n_samples, 4, 2))
     centers = np.zeros((O, n_samples, 2))
     polygons, trees, centroids = [], [], []
@@ -158,15 +143,58 @@ def build_observation(
         polygons.append(polys)
         trees.append(shapely.STRtree(polys, node_capacity=10))
         centroids.append(shapely.get_coordinates(shapely.centroid(polys)) if len(polys) else np.zeros((0, 2)))
-    tokens = [o.tokens[i] for i in sel] + red_tokens
+    return corners, centers, polygons, trees, centroids
+
+
+def _collided(polygons0: np.ndarray, ego_rear_axle: np.ndarray, num_objects: int) -> np.ndarray:
+    """(G,) True for the geometries touching the ego box at t = 0 (red lights: only when the ego box lies
+    entirely inside them)."""
     ego_poly = _ring(ego_box(ego_rear_axle))
-    collided = np.zeros(len(tokens), dtype=bool)
-    if len(tokens):
-        touching = shapely.intersects(polygons[0], ego_poly)
+    collided = np.zeros(len(polygons0), dtype=bool)
+    if len(polygons0):
+        touching = shapely.intersects(polygons0, ego_poly)
         collided = touching.copy()
-        for g in range(O, len(tokens)):
+        for g in range(num_objects, len(polygons0)):
             if touching[g]:
-                collided[g] = bool(shapely.within(ego_poly, polygons[0][g]))
+                collided[g] = bool(shapely.within(ego_poly, polygons0[g]))
+    return collided
+
+
+def build_observation(
+    scene: MetricScene,
+    ego_rear_axle: np.ndarray,
+    route_lane_ids: Sequence[str],
+    current_mask: Optional[np.ndarray] = None,
+    map_radius: float = 100.0,
+    num_steps: int = 51,
+    sample_res: int = 2,
+    interval: float = 0.1,
+) -> PlannerObservation:
+    """Forecast of the scene's current objects (``current_mask`` (O,) selects the current-frame tracks;
+    default: those present at step 0) and of the red route lane connectors at step 0."""
+    o = scene.objects
+    mask = o.present[:, 0].copy() if current_mask is None else np.asarray(current_mask, bool) & o.present[:, 0]
+    ego_heading = ego_rear_axle[2]
+    ego_center = ego_rear_axle[:2] + REAR_AXLE_TO_CENTER * np.array([np.cos(ego_heading), np.sin(ego_heading)])
+    sel, corners0 = _select_objects(o, mask, ego_center, map_radius)
+    types = [o.types[i] for i in sel]
+    pose0 = o.poses[sel, 0] if len(sel) else np.zeros((0, 3))
+    vel = o.velocities[sel, 0] if len(sel) else np.zeros((0, 2))
+    is_agent = np.array([t in AGENT_TYPES for t in types], dtype=bool)
+    speed = np.where(is_agent, np.hypot(vel[:, 0], vel[:, 1]), 0.0) if len(sel) else np.zeros(0)
+    forward = np.abs(wrap_angle(pose0[:, 2] - np.arctan2(vel[:, 1], vel[:, 0]))) < np.pi / 2
+    track_heading = np.where(forward, pose0[:, 2], wrap_angle(pose0[:, 2] + np.pi))
+    dxy = np.stack([np.cos(track_heading) * speed, np.sin(track_heading) * speed], axis=-1)
+    dxy[~is_agent] = 0.0
+    red_tokens, red_arr = _red_lights(scene, route_lane_ids)
+
+    n_samples = (num_steps - 1) // sample_res + 1
+    O = len(sel)
+    corners, centers, polygons, trees, centroids = _forecast_samples(
+        corners0, pose0, dxy, red_arr, n_samples, sample_res, interval
+    )
+    tokens = [o.tokens[i] for i in sel] + red_tokens
+    collided = _collided(polygons[0], ego_rear_axle, O)
     return PlannerObservation(
         tokens,
         np.array([False] * O + [True] * len(red_tokens)),
