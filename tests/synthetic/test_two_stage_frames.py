@@ -44,21 +44,6 @@ def _header(raw):
     return json.loads(np.load(io.BytesIO(raw)).tobytes().decode())
 
 
-#: largest distance in units in the last place two float64 members of the same frame may be apart: numpy 1.23's
-#: AVX-512 sin / cos pick their SIMD or their C-library loop per call by the buffers' placement, so one heading of
-#: PDM-Closed's reference can come out an ulp apart when the same frame is generated twice in one process (NAVSIM
-#: v1.1's environment, docs/pdms.md section 14); numpy 2.x gives identical bytes
-MAX_ULPS = 4
-
-
-def _assert_ulp_close(file, key, raw_a, raw_b):
-    x, y = np.load(io.BytesIO(raw_a)), np.load(io.BytesIO(raw_b))
-    assert x.dtype == y.dtype == np.float64 and x.shape == y.shape, f"{file}:{key} differs (not a float64 rounding)"
-    ulps = np.abs(x - y) / np.spacing(np.maximum(np.abs(x), np.abs(y)))
-    bad = np.argwhere(~(ulps <= MAX_ULPS))
-    assert not len(bad), f"{file}:{key} differs beyond {MAX_ULPS} ulps at {bad[:4].tolist()}"
-
-
 @pytest.mark.slow
 def test_plain_suite_is_unchanged(suites):
     plain, _ = suites
@@ -80,9 +65,7 @@ def test_now_frames_are_the_plain_suites_plus_a_lane_graph(suites):
         assert (e["frame_type"], e["stage"], e["role"], e["time_s"]) == ("original", 1, "now", 0.0)
         a, b = _members(os.path.join(plain, e["file"])), _members(os.path.join(ts, e["file"]))
         assert set(b) - set(a) == {k for k in b if k.startswith("lane_graph_")} and set(a) <= set(b)
-        for k in a:
-            if k != "header" and a[k] != b[k]:
-                _assert_ulp_close(e["file"], k, a[k], b[k])
+        assert all(a[k] == b[k] for k in a if k != "header")
         hb = _header(b["header"])
         assert hb.pop("lane_graph")["version"] == 1 and hb == _header(a["header"])
 
