@@ -26,19 +26,25 @@ _done = False
 _seconds: Optional[float] = None
 
 
-def warm_up() -> float:
-    """Score 128 straight-ahead candidates on a tiny synthetic scene (every kernel of the 8192-anchor path: the
-    raster path needs >= 20,000 box points); returns the seconds it took."""
-    t0 = time.perf_counter()
+def _warm_up_scene():
+    """The warm-up's scene record (a seeded ``lead_braking`` draw, no sensors rendered) and its (128, 40, 3)
+    straight-ahead candidates at 0..15 m/s, 0.1 s apart (ego frame)."""
     rng = np.random.default_rng(0)
     world = None
     while world is None:  # a family draw may be rejected (None)
         world = generator.FAMILIES["lead_braking"](rng)
-    scene = generator.world_to_record(world, "preload", "preload", rng, with_sensors=False).metric  # no rendering
+    record = generator.world_to_record(world, "preload", "preload", rng, with_sensors=False)
     t = np.arange(1, 41) * 0.1
     speeds = np.linspace(0.0, 15.0, 128)[:, None]
-    cands = np.stack([speeds * t, np.zeros((128, 40)), np.zeros((128, 40))], axis=-1)
-    score_candidates(scene, cands, 0.1, backend=resolve_backend())
+    return record, np.stack([speeds * t, np.zeros((128, 40)), np.zeros((128, 40))], axis=-1)
+
+
+def warm_up() -> float:
+    """Score 128 straight-ahead candidates on a tiny synthetic scene (every kernel of the 8192-anchor path: the
+    raster path needs >= 20,000 box points); returns the seconds it took."""
+    t0 = time.perf_counter()
+    record, cands = _warm_up_scene()
+    score_candidates(record.metric, cands, 0.1, backend=resolve_backend())
     return time.perf_counter() - t0
 
 
@@ -55,14 +61,7 @@ def compile_all(scorers: Sequence = ALL_SCORERS) -> float:
     from ..scoring.scene_scorer import SceneScorer
 
     t0 = time.perf_counter()
-    rng = np.random.default_rng(0)
-    world = None
-    while world is None:
-        world = generator.FAMILIES["lead_braking"](rng)
-    record = generator.world_to_record(world, "preload", "preload", rng, with_sensors=False)
-    t = np.arange(1, 41) * 0.1
-    speeds = np.linspace(0.0, 15.0, 128)[:, None]
-    cands = np.stack([speeds * t, np.zeros((128, 40)), np.zeros((128, 40))], axis=-1)
+    record, cands = _warm_up_scene()
     for metric_set, traffic in scorers:
         lanes = {"lane_graph": record.lane_graph} if traffic == "reactive" else {}
         SceneScorer(record.metric, metric_set, traffic=traffic, **lanes).score(cands, 0.1)
