@@ -6,14 +6,16 @@ every :meth:`SceneScorer.score` call then pays only for its candidates. :func:`s
 scene for many scenes in one call. NAVSIM MetricCache objects come in through
 ``integrations.navsim_adapter.metric_cache_to_scene`` (or ``integrations.scene_scorer_from_metric_cache``).
 
-Thread safety: a SceneScorer may be shared by threads. Its context fills two lazily built caches (the map raster
-under a lock, and per-scene derived arrays, where a race builds the same value twice); the scorer objects keep
-no per-call state; numpy / shapely / numba calls release the GIL only in parts, so threads give little speed-up:
-use processes (one SceneScorer per process and scene) for throughput.
+Thread safety: SceneScorers may be shared by threads, and their :meth:`SceneScorer.score` calls run one at a
+time (one process-wide lock, :data:`SCORE_LOCK`): concurrent calls into the compiled kernels aborted the process
+(SIGABRT inside a comfort kernel, about 1 run in 6 of four threads sharing one scorer), and the calls release the
+GIL only in parts anyway, so threads gave little speed-up. Use processes (one SceneScorer per process and scene)
+for throughput.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -23,6 +25,8 @@ from ..simulation.backend import resolve_backend
 from .scene_context import ScoringContext
 from .scorer import Scorer, ScoreResult
 
+#: serializes SceneScorer.score across threads (module docstring, "Thread safety")
+SCORE_LOCK = threading.RLock()
 #: the traffic models of the v2 scorers
 TRAFFIC = ("non_reactive", "reactive")
 
@@ -141,15 +145,16 @@ class SceneScorer:
         ...; v1.1 ``PDMScores``, v2 ``EPDMScores``) and ``score`` (PDMS / EPDMS). ``options`` override the ones
         given at construction for this call."""
         opts = {**self.options, **options}
-        return self.scorer.score(
-            self.scene,
-            candidates,
-            interval_s,
-            context=self.context,
-            backend=self.backend,
-            return_states=return_states,
-            **opts,
-        )
+        with SCORE_LOCK:
+            return self.scorer.score(
+                self.scene,
+                candidates,
+                interval_s,
+                context=self.context,
+                backend=self.backend,
+                return_states=return_states,
+                **opts,
+            )
 
     def rewards(self, candidates: Any, interval_s: float = 0.1, **options: Any) -> np.ndarray:
         """(N,) float64 scores (PDMS or EPDMS) of the candidates: :meth:`score`'s ``score``."""

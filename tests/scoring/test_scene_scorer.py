@@ -144,3 +144,35 @@ def test_rewards_inside_a_torch_training_step():
     )
     assert torch.isfinite(logits.grad).all()
     assert (rewards.std() == 0) or logits.grad.abs().sum() > 0
+
+
+def test_score_calls_from_threads_run_one_at_a_time():
+    """SceneScorer.score holds a process-wide lock: concurrent calls into the compiled kernels aborted the
+    process (module docstring of scoring/scene_scorer.py), so no two calls overlap, across scorers too."""
+    a = SceneScorer.from_file(SCENE, "v1.1")
+    b = SceneScorer.from_file(SCENE, "v1.1")
+    inside, most = [0], [0]
+    guard = threading.Lock()
+
+    class Counting:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def score(self, *args, **kw):
+            with guard:
+                inside[0] += 1
+                most[0] = max(most[0], inside[0])
+            try:
+                return self.inner.score(*args, **kw)
+            finally:
+                with guard:
+                    inside[0] -= 1
+
+    a.scorer, b.scorer = Counting(a.scorer), Counting(b.scorer)
+    batches = [_candidates(60, 40, 0.1, 20 + i) for i in range(6)]
+    threads = [threading.Thread(target=(a, b)[i % 2].score, args=(batches[i], 0.1)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert most[0] == 1
